@@ -1,0 +1,57 @@
+"""Invalid params are rejected by `make` with a message naming the field."""
+
+from __future__ import annotations
+
+import pytest
+
+import uavdef_jax
+from uavdef_jax.env.params import EnvParams, validate_params, zero_kill_distance
+
+BAD_PARAMS = [
+    ({"num_uavs": 0}, "num_uavs"),
+    ({"num_uavs": 65}, "num_uavs"),
+    ({"num_uavs": 2.5}, "num_uavs"),
+    ({"dt": 0.0}, "dt"),
+    ({"dt": -0.1}, "dt"),
+    ({"dt": float("nan")}, "dt"),
+    ({"uav_speed_min": 8.0}, "uav_speed_min"),
+    ({"attack_radius": 5.0}, "attack_radius"),
+    ({"attack_radius": 0.0}, "attack_radius"),
+    ({"max_steps": 0}, "max_steps"),
+    ({"attack_cooldown": 0}, "attack_cooldown"),
+    ({"target_spawn_high": (30.0, 120.0)}, "target_spawn"),
+    ({"enemy_spawn_low": (95.0, 70.0)}, "enemy_spawn"),
+    ({"enemy_spawn_low": (-5.0, 70.0), "enemy_spawn_high": (10.0, 90.0)}, "enemy_spawn"),
+    ({"uav_spawn_gap_max": 30.0}, "uav_spawn_gap_max"),
+    ({"uav_spawn_gap_min": 9.0}, "uav_spawn_gap_min"),
+    ({"collision_course_prob": 1.5}, "collision_course_prob"),
+    ({"kill_prob_max": 0.0}, "kill_prob_max"),
+    ({"observation_mode": "pixels"}, "observation_mode"),
+    ({"reward_mode": "selfish"}, "reward_mode"),
+    ({"target_velocity": (11.0, 0.0)}, "target_velocity"),
+    ({"target_velocity": (1.0, 2.0, 3.0)}, "target_velocity"),
+    ({"num_neighbours": -1}, "num_neighbours"),
+    ({"enemy_speeed": 3.0}, "enemy_speeed"),
+]
+
+
+@pytest.mark.parametrize(("overrides", "field"), BAD_PARAMS,
+                         ids=[next(iter(o)) + f"-{i}" for i, (o, _) in enumerate(BAD_PARAMS)])
+def test_make_rejects_invalid_params_naming_the_field(overrides, field):
+    with pytest.raises(ValueError, match=field):
+        uavdef_jax.make(**overrides)
+
+
+def test_valid_overrides_are_accepted_and_lists_become_tuples():
+    _, params = uavdef_jax.make(num_uavs=64, target_velocity=[1.0, 0.5], attack_radius=4.7)
+    assert params.num_uavs == 64 and params.target_velocity == (1.0, 0.5)
+
+
+def test_zero_kill_distance_matches_the_model():
+    assert zero_kill_distance(EnvParams()) == pytest.approx(4.744, abs=1e-3)
+    validate_params(EnvParams(attack_radius=zero_kill_distance(EnvParams())))
+
+
+def test_error_message_states_the_allowed_range():
+    with pytest.raises(ValueError, match=r"allowed an integer in \[1, 64\]"):
+        uavdef_jax.make(num_uavs=100)

@@ -1,0 +1,184 @@
+"""The environment: a stateless object whose pure methods step ONE episode.
+
+Batch it with `jax.vmap` over keys/states/actions (and over params for domain
+randomisation). `step` auto-resets finished episodes.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from uavdef_jax.env import combat, dynamics, reward, sensing
+from uavdef_jax.env.draws import StepDraws, sample_reset_draws, sample_step_draws
+from uavdef_jax.env.generator import initial_state
+from uavdef_jax.env.geometry import norm, outside_field
+from uavdef_jax.env.params import EnvParams, validate_params
+from uavdef_jax.env.spaces import Box
+from uavdef_jax.env.state import EnvState
+
+StepResult = tuple[jax.Array, EnvState, jax.Array, jax.Array, jax.Array, dict[str, jax.Array]]
+
+
+class UAVDefenseEnv:
+    """UAV swarm cooperative defense (docs/model.md). Holds no state or settings.
+
+    Every method takes the `EnvParams` explicitly, so one env object serves any
+    params and a jitted function never captures stale settings.
+    """
+
+    def reset(self, key: jax.Array, params: EnvParams) -> tuple[jax.Array, EnvState]:
+        """Start an episode.
+
+        Returns:
+            obs [N, 10 + 8k] float32 and the initial `EnvState`.
+        """
+        state = initial_state(sample_reset_draws(key, params), params, jnp.int32(0))
+        return sensing.observe(state, params), state
+
+    def step(
+        self, key: jax.Array, state: EnvState, action: jax.Array, params: EnvParams
+    ) -> StepResult:
+        """Advance one cycle; a finished episode is replaced by a fresh one.
+
+        Args:
+            key: PRNG key for this step (detection noise, kills, auto-reset).
+            state: the episode's state.
+            action: [N, 2] (a_par, a_perp) in units/s^2; clipped to the bounds,
+                non-finite rows are treated as zero acceleration.
+            params: env params.
+
+        Returns:
+            obs [N, D], next state, reward [N] float32, terminated [] bool,
+            truncated [] bool, info (docs/model.md, "Info of env.step"; its
+            "final_observation" is the pre-reset observation).
+        """
+        return self.step_with_draws(state, action, sample_step_draws(key, params), params)
+
+    def step_with_draws(
+        self, state: EnvState, action: jax.Array, draws: StepDraws, params: EnvParams
+    ) -> StepResult:
+        """`step` with its random draws given explicitly (used to replay them elsewhere)."""
+        obs, stepped, rewards, terminated, truncated, info = self.step_env(
+            state, action, draws, params
+        )
+        done = terminated | truncated
+        fresh = initial_state(draws.reset, params, state.episode_index + 1)
+        next_state = jax.tree.map(lambda a, b: jnp.where(done, a, b), fresh, stepped)
+        next_obs = jnp.where(done, sensing.observe(fresh, params), obs)
+        info = {**info, "final_observation": obs}
+        return next_obs, next_state, rewards, terminated, truncated, info
+
+    def step_env(
+        self, state: EnvState, action: jax.Array, draws: StepDraws, params: EnvParams
+    ) -> StepResult:
+        """One cycle without auto-reset (the returned state may be a finished episode)."""
+        accel, invalid_actions = dynamics.sanitize_actions(action, params)
+        uav_pos, uav_vel = dynamics.move_uavs(state.uav_pos, state.uav_vel, accel, params)
+        crashed = outside_field(uav_pos, params.field_size)
+        enemy_pos, target_pos = dynamics.move_enemy_and_target(
+            state.enemy_pos, state.target_pos, state.guidance, params
+        )
+
+        enemy_distance = norm(enemy_pos - uav_pos)
+        fired, kills, cooldown = combat.resolve_attacks(
+            enemy_distance, crashed, state.uav_cooldown, draws.kill_u, params
+        )
+        enemy_destroyed = jnp.any(kills)
+        target_destroyed = (~enemy_destroyed) & combat.swept_impact(
+            state.enemy_pos, state.target_pos, enemy_pos, target_pos, params.hit_radius
+        )
+
+        detected = sensing.detect_enemy(enemy_pos, uav_pos, draws.detection_noise, params)
+        step_count = state.step_count + 1
+        outcome = reward.outcome_code(
+            enemy_destroyed, target_destroyed, jnp.any(crashed), step_count, params
+        )
+        shaping = reward.shaping_reward(
+            state.uav_pos, state.uav_vel, state.enemy_pos, enemy_distance,
+            norm(enemy_pos - target_pos), params,
+        )
+        rewards = reward.uav_rewards(outcome, crashed, kills, shaping, params)
+
+        next_state = state.replace(
+            uav_pos=uav_pos,
+            uav_vel=uav_vel,
+            uav_cooldown=cooldown,
+            detected_enemy_pos=detected,
+            detected_enemy_vel=(detected - state.detected_enemy_pos) / params.dt,
+            enemy_pos=enemy_pos,
+            target_pos=target_pos,
+            step_count=step_count,
+        )
+        terminated = (outcome != reward.RUNNING) & (outcome != reward.TIMEOUT)
+        info = {
+            "outcome": outcome,
+            "guidance": state.guidance,
+            "episode_length": step_count,
+            "episode_index": state.episode_index,
+            "invalid_actions": invalid_actions,
+            "crashed": crashed,
+            "fired": fired,
+            "kills": kills,
+        }
+        obs = sensing.observe(next_state, params)
+        return obs, next_state, rewards, terminated, outcome == reward.TIMEOUT, info
+
+    def observe(self, state: EnvState, params: EnvParams) -> jax.Array:
+        """Observation [N, D] of a state."""
+        return sensing.observe(state, params)
+
+    def observation_space(self, params: EnvParams) -> Box:
+        """Observations: float32 [N, 10 + 8k], unbounded (noisy velocities)."""
+        shape = (params.num_uavs, params.observation_dim)
+        return Box(np.full(shape, -np.inf, np.float32), np.full(shape, np.inf, np.float32),
+                   shape, np.dtype(np.float32))
+
+    def action_space(self, params: EnvParams) -> Box:
+        """Actions: float32 [N, 2], (a_par, a_perp) within +-(2, 1) units/s^2 by default."""
+        high = np.broadcast_to(
+            np.array([params.accel_tangential_max, params.accel_normal_max], np.float32),
+            (params.num_uavs, 2),
+        )
+        return Box(-high, high, (params.num_uavs, 2), np.dtype(np.float32))
+
+
+_TUPLE_FIELDS = {
+    f.name for f in dataclasses.fields(EnvParams) if str(f.type).startswith("tuple")
+}
+
+
+def make_params(num_uavs: int = 5, **overrides: Any) -> EnvParams:
+    """Validated `EnvParams` from MODEL.md's defaults plus overrides.
+
+    Raises:
+        ValueError: an unknown field name or a value outside its allowed range.
+    """
+    known = {f.name for f in dataclasses.fields(EnvParams)}
+    unknown = sorted(set(overrides) - known)
+    if unknown:
+        raise ValueError(f"unknown EnvParams field(s) {unknown}; known fields: {sorted(known)}")
+    for name in _TUPLE_FIELDS & set(overrides):
+        value = overrides[name]
+        if np.shape(value) != (2,):
+            raise ValueError(f"EnvParams.{name}={value!r} is invalid: allowed a pair (x, y)")
+        overrides[name] = tuple(float(v) for v in value)
+    return validate_params(EnvParams(num_uavs=num_uavs, **overrides))
+
+
+def make(num_uavs: int = 5, **overrides: Any) -> tuple[UAVDefenseEnv, EnvParams]:
+    """Create the env and its validated params.
+
+    Args:
+        num_uavs: swarm size, 1..64.
+        **overrides: any `EnvParams` field (see its docstring for units).
+
+    Returns:
+        `(env, params)`; call `env.reset(key, params)` and
+        `env.step(key, state, action, params)` for one episode and `vmap` them.
+    """
+    return UAVDefenseEnv(), make_params(num_uavs, **overrides)

@@ -1,0 +1,196 @@
+"""Environment parameters: every constant of the model, with its units.
+
+`EnvParams` is a frozen pytree. Its array leaves may be traced (so `vmap` over
+params is domain randomisation); fields that define shapes or select code paths
+are static (`pytree_node=False`) and must match across a vmapped batch.
+"""
+
+from __future__ import annotations
+
+import math
+import numbers
+from typing import Any
+
+from flax import struct
+
+OBSERVATION_MODES = ("paper", "egocentric")
+REWARD_MODES = ("team", "shooter")
+MAX_UAVS = 64
+
+
+@struct.dataclass
+class EnvParams:
+    """Constants of the UAV swarm defense model (defaults: MODEL.md).
+
+    Lengths are in field units (the battlefield is ``[0, field_size]^2``),
+    times in seconds, speeds in units/s, accelerations in units/s^2.
+
+    Static fields (shape or code-path defining):
+        num_uavs: swarm size N, 1..64.
+        num_neighbours: neighbours each UAV hears from (3 in the paper); the
+            observation has ``10 + 8 * num_neighbours`` features (34).
+        observation_mode: ``"paper"`` (absolute, MODEL.md order) or
+            ``"egocentric"`` (relative to the UAV, with boundary distance and
+            bearing; same dimension).
+        reward_mode: ``"team"`` (every surviving UAV gets the kill reward) or
+            ``"shooter"`` (only the UAVs whose shot killed).
+
+    Traced fields:
+        field_size: side of the square battlefield (100).
+        dt: simulation cycle in s (0.1).
+        max_steps: truncation horizon in cycles (400).
+        target_spawn_low / target_spawn_high: (x, y) corners of the target's
+            spawn box ((20, 10) .. (30, 20)).
+        target_velocity: constant target velocity (2, 0).
+        uav_spawn_gap_min / uav_spawn_gap_max: horizontal gap between a UAV and
+            the target at spawn, on the chosen side (4 .. 8).
+        uav_spawn_half_height: vertical half-extent of the spawn boxes (4).
+        uav_spawn_heading_max: spawn heading is uniform in [0, this] rad (pi/2).
+        uav_speed_min / uav_speed_max: speed clamp, also the spawn speed range
+            (3 .. 7).
+        accel_tangential_max: bound of a_par (2); actions are clipped to +-this.
+        accel_normal_max: bound of a_perp (1).
+        enemy_spawn_low / enemy_spawn_high: enemy spawn box ((70, 70) .. (90, 90)).
+        enemy_speed: constant enemy speed, 1.5 * uav_speed_max (10.5).
+        collision_course_prob: probability an episode uses collision-course
+            guidance instead of pure pursuit (0.5).
+        hit_radius: the target is destroyed when the enemy passes this close (1).
+        detection_noise_ratio: detection noise sigma per axis / true distance (1/60).
+        attack_radius: a UAV fires when the enemy is closer than this (3).
+        attack_cooldown: cycles between two shots of one UAV (3).
+        kill_prob_max / kill_prob_coef / kill_distance_scale: kill probability
+            ``clip(max - coef * (d / scale)^2, 0, 1)`` (0.85, 3.777, 10).
+        kill_reward: reward on enemy destroyed (+100).
+        target_lost_reward: reward on target destroyed (-100).
+        crash_reward: reward of a UAV that left the field (-10).
+        threat_coef: weight of the ``-threat_coef / d_ct`` shaping term (20).
+    """
+
+    num_uavs: int = struct.field(pytree_node=False, default=5)
+    num_neighbours: int = struct.field(pytree_node=False, default=3)
+    observation_mode: str = struct.field(pytree_node=False, default="paper")
+    reward_mode: str = struct.field(pytree_node=False, default="team")
+
+    field_size: float = 100.0
+    dt: float = 0.1
+    max_steps: int = 400
+
+    target_spawn_low: tuple[float, float] = (20.0, 10.0)
+    target_spawn_high: tuple[float, float] = (30.0, 20.0)
+    target_velocity: tuple[float, float] = (2.0, 0.0)
+
+    uav_spawn_gap_min: float = 4.0
+    uav_spawn_gap_max: float = 8.0
+    uav_spawn_half_height: float = 4.0
+    uav_spawn_heading_max: float = math.pi / 2
+    uav_speed_min: float = 3.0
+    uav_speed_max: float = 7.0
+    accel_tangential_max: float = 2.0
+    accel_normal_max: float = 1.0
+
+    enemy_spawn_low: tuple[float, float] = (70.0, 70.0)
+    enemy_spawn_high: tuple[float, float] = (90.0, 90.0)
+    enemy_speed: float = 10.5
+    collision_course_prob: float = 0.5
+    hit_radius: float = 1.0
+
+    detection_noise_ratio: float = 1.0 / 60.0
+
+    attack_radius: float = 3.0
+    attack_cooldown: int = 3
+    kill_prob_max: float = 0.85
+    kill_prob_coef: float = 3.777
+    kill_distance_scale: float = 10.0
+
+    kill_reward: float = 100.0
+    target_lost_reward: float = -100.0
+    crash_reward: float = -10.0
+    threat_coef: float = 20.0
+
+    @property
+    def observation_dim(self) -> int:
+        """Features per UAV observation: 10 own + 8 per neighbour (34)."""
+        return 10 + 8 * self.num_neighbours
+
+
+def zero_kill_distance(params: EnvParams) -> float:
+    """Distance at which the kill probability reaches 0 (4.74 by default)."""
+    return params.kill_distance_scale * math.sqrt(params.kill_prob_max / params.kill_prob_coef)
+
+
+def _fail(field: str, value: Any, allowed: str) -> None:
+    raise ValueError(f"EnvParams.{field}={value!r} is invalid: allowed {allowed}")
+
+
+def _check_box(params: EnvParams, name: str) -> None:
+    low, high = getattr(params, f"{name}_low"), getattr(params, f"{name}_high")
+    for axis in range(2):
+        if not 0.0 <= low[axis] <= high[axis] <= params.field_size:
+            _fail(f"{name}_low/high", (low, high),
+                  f"0 <= low <= high <= field_size={params.field_size} on each axis")
+
+
+def validate_params(params: EnvParams) -> EnvParams:
+    """Check concrete params; raise ValueError naming the first bad field.
+
+    Returns the params unchanged so it can be chained. Must be called on
+    concrete (not traced) values, e.g. in `make`.
+    """
+    if not isinstance(params.num_uavs, numbers.Integral) or not 1 <= params.num_uavs <= MAX_UAVS:
+        _fail("num_uavs", params.num_uavs, f"an integer in [1, {MAX_UAVS}]")
+    if not isinstance(params.num_neighbours, numbers.Integral) or params.num_neighbours < 0:
+        _fail("num_neighbours", params.num_neighbours, "an integer >= 0")
+    if params.observation_mode not in OBSERVATION_MODES:
+        _fail("observation_mode", params.observation_mode, f"one of {OBSERVATION_MODES}")
+    if params.reward_mode not in REWARD_MODES:
+        _fail("reward_mode", params.reward_mode, f"one of {REWARD_MODES}")
+    positive = ("field_size", "dt", "enemy_speed", "hit_radius", "attack_radius",
+                "kill_distance_scale", "kill_prob_coef", "uav_speed_min")
+    for name in positive:
+        value = getattr(params, name)
+        if not (isinstance(value, numbers.Real) and math.isfinite(value) and value > 0):
+            _fail(name, value, "a finite number > 0")
+    if not isinstance(params.max_steps, numbers.Integral) or params.max_steps < 1:
+        _fail("max_steps", params.max_steps, "an integer >= 1")
+    if not isinstance(params.attack_cooldown, numbers.Integral) or params.attack_cooldown < 1:
+        _fail("attack_cooldown", params.attack_cooldown, "an integer >= 1")
+    if params.uav_speed_min > params.uav_speed_max:
+        _fail("uav_speed_min", params.uav_speed_min,
+              f"<= uav_speed_max={params.uav_speed_max}")
+    for name in ("accel_tangential_max", "accel_normal_max", "uav_spawn_half_height",
+                 "uav_spawn_gap_min", "detection_noise_ratio", "threat_coef"):
+        if not getattr(params, name) >= 0:
+            _fail(name, getattr(params, name), "a number >= 0")
+    if params.uav_spawn_gap_min > params.uav_spawn_gap_max:
+        _fail("uav_spawn_gap_min", params.uav_spawn_gap_min,
+              f"<= uav_spawn_gap_max={params.uav_spawn_gap_max}")
+    if not 0.0 <= params.uav_spawn_heading_max <= 2 * math.pi:
+        _fail("uav_spawn_heading_max", params.uav_spawn_heading_max, "[0, 2*pi]")
+    if not 0.0 <= params.collision_course_prob <= 1.0:
+        _fail("collision_course_prob", params.collision_course_prob, "[0, 1]")
+    if not 0.0 < params.kill_prob_max <= 1.0:
+        _fail("kill_prob_max", params.kill_prob_max, "(0, 1]")
+    if params.attack_radius > zero_kill_distance(params):
+        _fail("attack_radius", params.attack_radius,
+              f"(0, {zero_kill_distance(params):.4f}]: beyond that the kill probability is 0")
+    _check_box(params, "target_spawn")
+    _check_box(params, "enemy_spawn")
+    _check_uav_spawn_inside(params)
+    target_speed = math.hypot(*params.target_velocity)
+    if target_speed >= params.enemy_speed:
+        _fail("target_velocity", params.target_velocity,
+              f"a speed below enemy_speed={params.enemy_speed} (collision course needs it)")
+    return params
+
+
+def _check_uav_spawn_inside(params: EnvParams) -> None:
+    """UAV spawn boxes (beside every possible target spawn) lie inside the field."""
+    x_low = params.target_spawn_low[0] - params.uav_spawn_gap_max
+    x_high = params.target_spawn_high[0] + params.uav_spawn_gap_max
+    y_low = params.target_spawn_low[1] - params.uav_spawn_half_height
+    y_high = params.target_spawn_high[1] + params.uav_spawn_half_height
+    if x_low < 0 or y_low < 0 or x_high > params.field_size or y_high > params.field_size:
+        _fail("uav_spawn_gap_max/uav_spawn_half_height",
+              (params.uav_spawn_gap_max, params.uav_spawn_half_height),
+              "values keeping the UAV spawn boxes inside the field "
+              f"(they span x [{x_low}, {x_high}], y [{y_low}, {y_high}])")

@@ -1,0 +1,123 @@
+"""Run a policy on a batch of episodes inside one compiled loop."""
+
+from __future__ import annotations
+
+from functools import partial
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from uavdef_jax.baselines import Policy
+from uavdef_jax.env.draws import sample_step_draws
+from uavdef_jax.env.environment import UAVDefenseEnv
+from uavdef_jax.env.params import EnvParams
+
+
+class EpisodeOutcomes(NamedTuple):
+    """The first episode of every env slot."""
+
+    outcome: np.ndarray  # [E] int32, MODEL.md codes 1..4
+    guidance: np.ndarray  # [E] int32, 0 pure pursuit, 1 collision course
+    length: np.ndarray  # [E] int32, cycles
+    crashes: np.ndarray  # [E] int32, UAVs outside the field at the end
+
+
+class Trajectory(NamedTuple):
+    """One recorded episode, T = its length in cycles (index 0 = the reset)."""
+
+    uav_pos: np.ndarray  # [T + 1, N, 2]
+    enemy_pos: np.ndarray  # [T + 1, 2]
+    target_pos: np.ndarray  # [T + 1, 2]
+    fired: np.ndarray  # [T + 1, N] bool, shots of the step that led to each frame
+    outcome: int
+    guidance: int
+    attack_radius: float
+    field_size: float
+
+
+@partial(jax.jit, static_argnames=("env", "policy", "num_episodes"))
+def _first_episodes(env, policy, params, key, num_episodes):
+    reset_keys = jax.random.split(key, num_episodes + 1)
+    obs, state = jax.vmap(env.reset, (0, None))(reset_keys[1:], params)
+    zeros = jnp.zeros(num_episodes, jnp.int32)
+    act = jax.vmap(policy, (0, 0, None))
+    step = jax.vmap(env.step, (0, 0, 0, None))
+
+    def not_all_done(carry):
+        return ~jnp.all(carry[3])
+
+    def body(carry):
+        obs, state, key, done, outcome, guidance, length, crashes = carry
+        key, act_key, step_key = jax.random.split(key, 3)
+        action = act(jax.random.split(act_key, num_episodes), obs, params)
+        obs, state, _, terminated, truncated, info = step(
+            jax.random.split(step_key, num_episodes), state, action, params
+        )
+        ends_now = (terminated | truncated) & ~done
+        outcome = jnp.where(ends_now, info["outcome"], outcome)
+        guidance = jnp.where(ends_now, info["guidance"], guidance)
+        length = jnp.where(ends_now, info["episode_length"], length)
+        crashes = jnp.where(ends_now, jnp.sum(info["crashed"], axis=-1), crashes)
+        return obs, state, key, done | ends_now, outcome, guidance, length, crashes
+
+    init = (obs, state, reset_keys[0], zeros.astype(bool), zeros, zeros, zeros, zeros)
+    return jax.lax.while_loop(not_all_done, body, init)[4:]
+
+
+def run_episodes(
+    env: UAVDefenseEnv, policy: Policy, params: EnvParams, key: jax.Array, num_episodes: int
+) -> EpisodeOutcomes:
+    """Play `num_episodes` independent episodes (one per env slot) to their end.
+
+    Compiles once per (env, policy, num_episodes, static params); the loop stops
+    as soon as every episode has ended.
+    """
+    if num_episodes < 1:
+        raise ValueError(f"num_episodes={num_episodes} must be >= 1")
+    arrays = _first_episodes(env, policy, params, key, num_episodes)
+    return EpisodeOutcomes(*(np.asarray(a) for a in arrays))
+
+
+@partial(jax.jit, static_argnames=("env", "policy", "num_steps"))
+def _scan_episode(env, policy, params, key, num_steps):
+    reset_key, key = jax.random.split(key)
+    obs, state = env.reset(reset_key, params)
+
+    def body(carry, step_key):
+        obs, state = carry
+        act_key, env_key = jax.random.split(step_key)
+        action = policy(act_key, obs, params)
+        draws = sample_step_draws(env_key, params)
+        obs, state, _, terminated, truncated, info = env.step_env(state, action, draws, params)
+        frame = (state.uav_pos, state.enemy_pos, state.target_pos, info["fired"],
+                 terminated | truncated, info["outcome"])
+        return (obs, state), frame
+
+    _, frames = jax.lax.scan(body, (obs, state), jax.random.split(key, num_steps))
+    return state, frames
+
+
+def record_episode(
+    env: UAVDefenseEnv, policy: Policy, params: EnvParams, key: jax.Array
+) -> Trajectory:
+    """Record one episode frame by frame (no auto-reset), for plots and animations."""
+    start, (uav, enemy, target, fired, done, outcome) = _scan_episode(
+        env, policy, params, key, int(params.max_steps)
+    )
+    length = int(np.argmax(np.asarray(done))) + 1
+    return Trajectory(
+        uav_pos=np.concatenate([np.asarray(start.uav_pos)[None], np.asarray(uav)[:length]]),
+        enemy_pos=np.concatenate([np.asarray(start.enemy_pos)[None], np.asarray(enemy)[:length]]),
+        target_pos=np.concatenate(
+            [np.asarray(start.target_pos)[None], np.asarray(target)[:length]]
+        ),
+        fired=np.concatenate(
+            [np.zeros((1, params.num_uavs), bool), np.asarray(fired)[:length]]
+        ),
+        outcome=int(outcome[length - 1]),
+        guidance=int(start.guidance),
+        attack_radius=float(params.attack_radius),
+        field_size=float(params.field_size),
+    )
