@@ -27,7 +27,7 @@ test: lint
 
 demo: $(STAMP)
 	mkdir -p figures
-	for policy in random pursuit guard; do \
+	for policy in random pursuit intercept; do \
 		$(PY) -m uavdef_jax.rollout --policy $$policy --num-uavs 5 --episodes 4096 \
 			--plot figures/$$policy.png || exit 1; \
 	done

@@ -12,6 +12,7 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import jax
+import jax.numpy as jnp
 
 from uavdef_jax.env.params import EnvParams
 
@@ -56,26 +57,37 @@ def _reset_draws_from(uniforms: jax.Array, normals: jax.Array, num_uavs: int) ->
     )
 
 
+def _uniforms_and_normals(key: jax.Array, num_uniforms: int, num_normals: int):
+    """One threefry call for everything: uniforms in [0, 1) and standard normals.
+
+    Uniforms take the top 23 bits of a word as the mantissa of a float in
+    [1, 2), minus 1 (as `jax.random.uniform` does); normals are
+    `sqrt(2) erfinv(2u - 1)` of further uniforms (as `jax.random.normal` does).
+    """
+    bits = jax.random.bits(key, (num_uniforms + num_normals,), jnp.uint32)
+    mantissa = (bits >> 9) | jnp.uint32(0x3F800000)
+    uniforms = jax.lax.bitcast_convert_type(mantissa, jnp.float32) - 1.0
+    lowest = jnp.nextafter(jnp.float32(-1.0), jnp.float32(0.0))
+    symmetric = jnp.maximum(2.0 * uniforms[num_uniforms:] - 1.0, lowest)
+    return uniforms[:num_uniforms], jnp.sqrt(2.0) * jax.lax.erf_inv(symmetric)
+
+
 def sample_reset_draws(key: jax.Array, params: EnvParams) -> ResetDraws:
-    """Draw everything a reset needs (one uniform and one normal PRNG call)."""
+    """Draw everything a reset needs."""
     n = params.num_uavs
-    key_uniform, key_normal = jax.random.split(key)
-    uniforms = jax.random.uniform(key_uniform, (_num_reset_uniforms(n),))
-    normals = jax.random.normal(key_normal, (2 * n,))
+    uniforms, normals = _uniforms_and_normals(key, _num_reset_uniforms(n), 2 * n)
     return _reset_draws_from(uniforms, normals, n)
 
 
 def sample_step_draws(key: jax.Array, params: EnvParams) -> StepDraws:
     """Draw everything a step (and its possible auto-reset) needs.
 
-    Batched into one uniform [6N + 5] and one normal [4N] PRNG call: the draws
-    of a reset are made on every step (under `vmap` both branches of an
-    auto-reset are computed anyway), so their cost is kept to one call each.
+    The draws of a reset are made on every step (under `vmap` both branches of
+    an auto-reset are computed anyway); all come from one threefry call, whose
+    cost dominates: 10N + 5 32-bit words per env step.
     """
     n = params.num_uavs
-    key_uniform, key_normal = jax.random.split(key)
-    uniforms = jax.random.uniform(key_uniform, (n + _num_reset_uniforms(n),))
-    normals = jax.random.normal(key_normal, (4 * n,))
+    uniforms, normals = _uniforms_and_normals(key, n + _num_reset_uniforms(n), 4 * n)
     return StepDraws(
         detection_noise=normals[:2 * n].reshape(n, 2),
         kill_u=uniforms[:n],
