@@ -63,20 +63,29 @@ class UAVDefenseEnv:
         self, state: EnvState, action: jax.Array, draws: StepDraws, params: EnvParams
     ) -> StepResult:
         """`step` with its random draws given explicitly (used to replay them elsewhere)."""
-        obs, stepped, rewards, terminated, truncated, info = self.step_env(
-            state, action, draws, params
-        )
+        stepped, rewards, terminated, truncated, info = self._advance(state, action, draws, params)
         done = terminated | truncated
         fresh = initial_state(draws.reset, params, state.episode_index + 1)
         next_state = jax.tree.map(lambda a, b: jnp.where(done, a, b), fresh, stepped)
-        next_obs = jnp.where(done, sensing.observe(fresh, params), obs)
-        info = {**info, "final_observation": obs}
+        # Both observations in one batched call: half the kernels of two calls on the CPU.
+        pair = jax.tree.map(lambda a, b: jnp.stack([a, b]), stepped, next_state)
+        final_obs, next_obs = jax.vmap(sensing.observe, (0, None))(pair, params)
+        info = {**info, "final_observation": final_obs}
         return next_obs, next_state, rewards, terminated, truncated, info
 
     def step_env(
         self, state: EnvState, action: jax.Array, draws: StepDraws, params: EnvParams
     ) -> StepResult:
         """One cycle without auto-reset (the returned state may be a finished episode)."""
+        next_state, rewards, terminated, truncated, info = self._advance(
+            state, action, draws, params
+        )
+        return sensing.observe(next_state, params), next_state, rewards, terminated, truncated, info
+
+    def _advance(
+        self, state: EnvState, action: jax.Array, draws: StepDraws, params: EnvParams
+    ) -> tuple[EnvState, jax.Array, jax.Array, jax.Array, dict[str, jax.Array]]:
+        """The physics of one cycle: next state, rewards, terminated, truncated, info."""
         accel, invalid_actions = dynamics.sanitize_actions(action, params)
         uav_pos, uav_vel = dynamics.move_uavs(state.uav_pos, state.uav_vel, accel, params)
         crashed = outside_field(uav_pos, params.field_size)
@@ -125,8 +134,7 @@ class UAVDefenseEnv:
             "fired": fired,
             "kills": kills,
         }
-        obs = sensing.observe(next_state, params)
-        return obs, next_state, rewards, terminated, outcome == reward.TIMEOUT, info
+        return next_state, rewards, terminated, outcome == reward.TIMEOUT, info
 
     def observe(self, state: EnvState, params: EnvParams) -> jax.Array:
         """Observation [N, D] of a state."""
