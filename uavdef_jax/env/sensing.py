@@ -9,6 +9,10 @@ from uavdef_jax.env.geometry import heading, norm
 from uavdef_jax.env.params import EnvParams
 from uavdef_jax.env.state import EnvState
 
+# Swarms up to this size pick neighbours by ranking (fewer, larger fused loops);
+# larger ones by repeated minima (less work per UAV).
+RANKING_MAX_UAVS = 16
+
 # Outward normals of the boundaries in the order x = 0, y = 0, x = F, y = F.
 _BOUNDARY_ANGLES = jnp.array([jnp.pi, -jnp.pi / 2, 0.0, jnp.pi / 2])
 
@@ -33,19 +37,41 @@ def nearest_neighbours(pos: jax.Array, k: int) -> tuple[jax.Array, jax.Array]:
         of a swarm with fewer than k + 1 UAVs).
     """
     n = pos.shape[0]
-    others = jnp.arange(n)[None, :]
     x, y = pos[:, 0], pos[:, 1]
     sq_dist = (x[:, None] - x[None, :]) ** 2 + (y[:, None] - y[None, :]) ** 2
-    sq_dist = jnp.where(others == others.T, jnp.inf, sq_dist)
+    sq_dist = jnp.where(jnp.eye(n, dtype=bool), jnp.inf, sq_dist)
+    if n <= RANKING_MAX_UAVS:
+        indices, valid = _nearest_by_ranking(sq_dist, k)
+    else:
+        indices, valid = _nearest_by_repeated_min(sq_dist, k)
+    return indices.astype(jnp.int32), valid
+
+
+def _nearest_by_ranking(sq_dist: jax.Array, k: int) -> tuple[jax.Array, jax.Array]:
+    """k nearest from the rank of every candidate: O(N^3) work in two fused passes."""
+    n = sq_dist.shape[0]
+    order = jnp.arange(n)
+    candidate, rival = sq_dist[:, :, None], sq_dist[:, None, :]
+    ahead = (rival < candidate) | ((rival == candidate) & (order[None, None, :] < order[:, None]))
+    rank = jnp.sum(ahead, axis=-1)  # [i, j]: UAVs nearer to i than j (ties: lower index)
+    chosen = rank[:, None, :] == jnp.arange(k)[None, :, None]  # [i, slot, j]
+    indices = jnp.sum(jnp.where(chosen, order, 0), axis=-1)
+    valid = jnp.any(chosen & (sq_dist[:, None, :] < jnp.inf), axis=-1)
+    return indices, valid
+
+
+def _nearest_by_repeated_min(sq_dist: jax.Array, k: int) -> tuple[jax.Array, jax.Array]:
+    """k nearest by k passes of (min, first index at the min): O(k N^2) work."""
+    n = sq_dist.shape[0]
+    others = jnp.arange(n)[None, :]
     indices, valid = [], []
     for _ in range(k):
-        # min + first index at the min: faster than argmin on CPU, same tie rule.
         best = jnp.min(sq_dist, axis=1, keepdims=True)
         nearest = jnp.min(jnp.where(sq_dist == best, others, n - 1), axis=1, keepdims=True)
         indices.append(nearest)
         valid.append(best < jnp.inf)
         sq_dist = jnp.where(others == nearest, jnp.inf, sq_dist)
-    return jnp.concatenate(indices, axis=1).astype(jnp.int32), jnp.concatenate(valid, axis=1)
+    return jnp.concatenate(indices, axis=1), jnp.concatenate(valid, axis=1)
 
 
 def _gather_neighbours(features: jax.Array, indices: jax.Array, valid: jax.Array) -> jax.Array:
