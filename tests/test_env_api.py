@@ -155,3 +155,8 @@ def test_small_swarms_pad_missing_neighbours_with_zeros(num_uavs):
     assert np.all(np.asarray(obs[:, 10 + 8 * present:]) == 0.0)
     if present:
         assert np.all(np.any(np.asarray(obs[:, 10:10 + 8 * present]) != 0.0, axis=-1))
+
+
+def test_env_instances_are_interchangeable_static_arguments():
+    assert uavdef_jax.UAVDefenseEnv() == uavdef_jax.UAVDefenseEnv()
+    assert hash(uavdef_jax.UAVDefenseEnv()) == hash(uavdef_jax.UAVDefenseEnv())

@@ -28,8 +28,15 @@ class UAVDefenseEnv:
     """UAV swarm cooperative defense (docs/model.md). Holds no state or settings.
 
     Every method takes the `EnvParams` explicitly, so one env object serves any
-    params and a jitted function never captures stale settings.
+    params and a jitted function never captures stale settings. All instances
+    compare equal, so passing a new one as a static jit argument does not recompile.
     """
+
+    def __eq__(self, other: object) -> bool:
+        return type(other) is type(self)
+
+    def __hash__(self) -> int:
+        return hash(type(self))
 
     def reset(self, key: jax.Array, params: EnvParams) -> tuple[jax.Array, EnvState]:
         """Start an episode.
