@@ -42,8 +42,8 @@ def test_summary_counts_add_up(success_rates):
         assert sum(summary["outcomes"].values()) == EPISODES
         per_law = summary["per_guidance"].values()
         assert sum(s["episodes"] for s in per_law) == EPISODES
-        low, high = summary["success_ci95"]
-        assert low <= summary["success_rate"] <= high
+        wins = summary["outcomes"]["enemy_destroyed"]
+        assert summary["success_rate"] == wins / EPISODES
 
 
 def test_decode_observation_recovers_physical_units(env_and_params):

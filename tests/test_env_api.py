@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import functools
+
 import chex
 import jax
 import jax.numpy as jnp
@@ -10,6 +12,7 @@ import pytest
 
 import uavdef_jax
 from uavdef_jax.env.draws import sample_step_draws
+from uavdef_jax.env.params import validate_params
 
 NUM_ENVS = 8
 
@@ -31,7 +34,7 @@ def test_reset_and_step_shapes_dtypes_and_spaces(env_and_params):
     action = action_space.sample(jax.random.key(1))
     assert bool(action_space.contains(action))
     assert not bool(action_space.contains(action * 3.0))
-    assert bool(obs_space.contains(obs))
+    assert obs_space.contains(obs[:1]).item() is False  # wrong shape
     obs, state, reward, terminated, truncated, info = env.step(
         jax.random.key(2), state, action, params
     )
@@ -57,9 +60,15 @@ def test_vmap_over_envs_and_over_params(env_and_params):
     axes = jax.tree.map(lambda _: None, params).replace(attack_radius=0)
     step = jax.jit(jax.vmap(env.step, (0, 0, 0, axes)))
     action = jnp.zeros((NUM_ENVS, 5, 2))
-    out = step(keys, state, action, batched_params)
-    assert out[0].shape == (NUM_ENVS, 5, 34)
-    assert out[2].shape == (NUM_ENVS, 5)
+    batched = step(keys, state, action, batched_params)
+    for i in (0, NUM_ENVS - 1):
+        single = env.step(keys[i], jax.tree.map(lambda x, i=i: x[i], state), action[i],
+                          params.replace(attack_radius=float(radii[i])))
+        chex.assert_trees_all_close(jax.tree.map(lambda x, i=i: x[i], batched), single,
+                                    rtol=1e-5, atol=1e-5)
+    validate_params(batched_params)  # stacked params are validated element-wise
+    with pytest.raises(ValueError, match="attack_radius"):
+        validate_params(params.replace(attack_radius=radii.at[3].set(6.0)))
 
 
 def test_jitted_step_compiles_once_across_values(env_and_params):
@@ -157,6 +166,41 @@ def test_small_swarms_pad_missing_neighbours_with_zeros(num_uavs):
         assert np.all(np.any(np.asarray(obs[:, 10:10 + 8 * present]) != 0.0, axis=-1))
 
 
-def test_env_instances_are_interchangeable_static_arguments():
-    assert uavdef_jax.UAVDefenseEnv() == uavdef_jax.UAVDefenseEnv()
-    assert hash(uavdef_jax.UAVDefenseEnv()) == hash(uavdef_jax.UAVDefenseEnv())
+def test_env_instances_are_interchangeable_static_arguments(env_and_params):
+    _, params = env_and_params
+
+    @functools.partial(jax.jit, static_argnums=0)
+    @chex.assert_max_traces(n=1)
+    def reset(env, key):
+        return env.reset(key, params)
+
+    reset(uavdef_jax.UAVDefenseEnv(), jax.random.key(0))
+    reset(uavdef_jax.UAVDefenseEnv(), jax.random.key(1))  # a new instance: no retrace
+
+
+def test_wrong_action_shape_is_rejected(env_and_params):
+    env, params = env_and_params
+    _, state = env.reset(jax.random.key(0), params)
+    with pytest.raises(ValueError, match=r"expected \(num_uavs, 2\) = \(5, 2\)"):
+        env.step(jax.random.key(1), state, jnp.zeros((1, 2)), params)
+
+
+def test_action_space_works_with_traced_params(env_and_params):
+    env, params = env_and_params
+    sample = jax.jit(lambda key, p: env.action_space(p).sample(key))
+    action = sample(jax.random.key(0), params.replace(accel_tangential_max=0.5))
+    assert action.shape == (5, 2) and float(jnp.max(jnp.abs(action[:, 0]))) <= 0.5
+
+
+def test_state_stays_float32_with_x64_enabled():
+    with jax.enable_x64(True):
+        env, params = uavdef_jax.make()
+        obs, state = env.reset(jax.random.key(0), params)
+
+        def body(state, key):
+            obs, state, reward, *_ = env.step(key, state, jnp.zeros((5, 2), jnp.float32), params)
+            return state, (obs, reward)
+
+        state, (obs, reward) = jax.lax.scan(body, state, jax.random.split(jax.random.key(1), 3))
+    assert obs.dtype == reward.dtype == jnp.float32
+    assert all(leaf.dtype in (jnp.float32, jnp.int32) for leaf in jax.tree.leaves(state))

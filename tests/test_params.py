@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import jax
+import jax.numpy as jnp
 import pytest
 
 import uavdef_jax
@@ -32,6 +34,17 @@ BAD_PARAMS = [
     ({"target_velocity": (1.0, 2.0, 3.0)}, "target_velocity"),
     ({"num_neighbours": -1}, "num_neighbours"),
     ({"enemy_speeed": 3.0}, "enemy_speeed"),
+    ({"num_uavs": True}, "num_uavs"),
+    ({"max_steps": True}, "max_steps"),
+    ({"max_steps": 40.0}, "max_steps"),
+    ({"num_neighbours": 1_000_000}, "num_neighbours"),
+    ({"uav_spawn_gap_max": float("nan")}, "uav_spawn_gap_max"),
+    ({"uav_speed_max": float("inf")}, "uav_speed_max"),
+    ({"detection_noise_ratio": float("inf")}, "detection_noise_ratio"),
+    ({"kill_reward": float("nan")}, "kill_reward"),
+    ({"target_velocity": (float("nan"), 0.0)}, "target_velocity"),
+    ({"target_velocity": ["a", 1]}, "target_velocity"),
+    ({"dt": "fast"}, "dt"),
 ]
 
 
@@ -55,3 +68,18 @@ def test_zero_kill_distance_matches_the_model():
 def test_error_message_states_the_allowed_range():
     with pytest.raises(ValueError, match=r"allowed an integer in \[1, 64\]"):
         uavdef_jax.make(num_uavs=100)
+
+
+@pytest.mark.parametrize("num_uavs", [5, 30])
+def test_zero_neighbours_works_for_any_swarm(num_uavs):
+    env, params = uavdef_jax.make(num_uavs=num_uavs, num_neighbours=0)
+    obs, state = env.reset(jax.random.key(0), params)
+    assert obs.shape == (num_uavs, 10)
+    obs, *_ = env.step(jax.random.key(1), state, jnp.zeros((num_uavs, 2)), params)
+    assert obs.shape == (num_uavs, 10)
+
+
+def test_params_as_jax_arrays_are_validated_like_numbers():
+    validate_params(EnvParams(dt=jnp.float32(0.1), max_steps=jnp.int32(400)))
+    with pytest.raises(ValueError, match="dt"):
+        validate_params(EnvParams(dt=jnp.array([0.1, -0.1])))

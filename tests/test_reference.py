@@ -65,6 +65,10 @@ def _actions(key, num_envs, num_uavs, step):
 def run_side_by_side(params, num_envs, num_steps, seed=0):
     """Teacher-forced comparison: each step both sides start from the JAX state.
 
+    Thresholded booleans (fired, kills, crashed) and neighbour orders must match
+    exactly: float32 vs float64 differences could flip one only within ~1e-6 of a
+    threshold, which these seeds never reach.
+
     Returns the outcome codes seen, [num_steps, num_envs].
     """
     env = uavdef_jax.UAVDefenseEnv()
@@ -136,4 +140,5 @@ def test_reference_agrees_over_thousands_of_steps_with_every_outcome():
 )
 def test_reference_agrees_for_other_swarms_and_modes(overrides):
     _, params = uavdef_jax.make(**overrides)
-    run_side_by_side(params, num_envs=32, num_steps=120, seed=2)
+    outcomes = run_side_by_side(params, num_envs=32, num_steps=120, seed=2)
+    assert {1, 2} <= set(np.unique(outcomes)), "both the kill and the hit branch must run"

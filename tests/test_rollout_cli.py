@@ -10,7 +10,7 @@ from uavdef_jax import rollout
 
 
 def test_cli_prints_summary_and_writes_figure_and_json(tmp_path, capsys):
-    figure, summary = tmp_path / "episode.png", tmp_path / "summary.json"
+    figure, summary = tmp_path / "episode.png", tmp_path / "new" / "dir" / "summary.json"
     code = rollout.main(["--policy", "intercept", "--episodes", "64", "--plot", str(figure),
                          "--json", str(summary)])
     assert code == 0
@@ -40,5 +40,9 @@ def test_cli_reports_invalid_env_params(capsys):
     assert "num_uavs" in capsys.readouterr().err
     assert rollout.main(["--set", "attack_radius=9", "--episodes", "4"]) == 2
     assert "attack_radius" in capsys.readouterr().err
+    assert rollout.main(["--set", "num_uavs=3", "--episodes", "4"]) == 2
+    assert "--num-uavs" in capsys.readouterr().err
+    assert rollout.main(["--set", "observation_mode=egocentric", "--episodes", "4"]) == 2
+    assert "paper" in capsys.readouterr().err
     with pytest.raises(ValueError, match="FIELD=VALUE"):
         rollout.parse_overrides(["justaname"])

@@ -32,12 +32,17 @@ class OwnView(NamedTuple):
     enemy_vel: jax.Array  # [N, 2] detected enemy velocity
 
 
-def decode_observation(obs: jax.Array, params: EnvParams) -> OwnView:
-    """Undo the normalisation of the first 10 ("paper" mode) features."""
+def require_paper_observation(params: EnvParams) -> None:
+    """Raise ValueError unless params use the "paper" observation the baselines read."""
     if params.observation_mode != "paper":
         raise ValueError(
             f"baseline policies read the 'paper' observation, got {params.observation_mode!r}"
         )
+
+
+def decode_observation(obs: jax.Array, params: EnvParams) -> OwnView:
+    """Undo the normalisation of the first 10 ("paper" mode) features."""
+    require_paper_observation(params)
     length, speed = params.field_size, params.enemy_speed
     return OwnView(
         target=obs[:, 0:2] * length,

@@ -9,10 +9,11 @@ import argparse
 import json
 import sys
 import time
+from pathlib import Path
 
 import jax
 
-from uavdef_jax.baselines import POLICIES, get_policy
+from uavdef_jax.baselines import POLICIES, get_policy, require_paper_observation
 from uavdef_jax.env.environment import make
 from uavdef_jax.evaluation import record_episode, run_episodes, summarize_outcomes
 from uavdef_jax.viz import plot_trajectory
@@ -45,6 +46,8 @@ def parse_overrides(pairs: list[str]) -> dict:
         name, sep, text = pair.partition("=")
         if not sep or not name:
             raise ValueError(f"--set expects FIELD=VALUE, got {pair!r}")
+        if name == "num_uavs":
+            raise ValueError("set the swarm size with --num-uavs, not --set num_uavs")
         try:
             overrides[name] = json.loads(text)
         except json.JSONDecodeError:
@@ -55,6 +58,8 @@ def parse_overrides(pairs: list[str]) -> dict:
 def format_summary(policy: str, summary: dict) -> str:
     """Human-readable lines: overall and per guidance law."""
     def line(label: str, s: dict) -> str:
+        if not s["episodes"]:
+            return f"{label:<18} no episodes"
         low, high = s["success_ci95"]
         breakdown = ", ".join(f"{k} {v}" for k, v in s["outcomes"].items())
         return (f"{label:<18} success {s['success_rate']:6.1%} "
@@ -70,6 +75,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     try:
         env, params = make(args.num_uavs, **parse_overrides(args.overrides))
+        require_paper_observation(params)
     except ValueError as error:
         print(f"error: {error}", file=sys.stderr)
         return 2
@@ -78,16 +84,18 @@ def main(argv: list[str] | None = None) -> int:
     start = time.perf_counter()
     summary = summarize_outcomes(run_episodes(env, policy, params, key_eval, args.episodes))
     summary.update(policy=args.policy, num_uavs=args.num_uavs, seed=args.seed,
-                   seconds=time.perf_counter() - start)
+                   seconds_including_compile=time.perf_counter() - start)
     print(format_summary(args.policy, summary))
     if args.json:
-        with open(args.json, "w") as handle:
-            json.dump(summary, handle, indent=2)
+        path = Path(args.json)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps(summary, indent=2))
     if args.plot:
         trajectory = record_episode(env, policy, params, key_plot)
         path = plot_trajectory(trajectory, args.plot, title=f"{args.policy}: ")
         print(f"trajectory figure: {path}")
     return 0
+
 
 if __name__ == "__main__":
     sys.exit(main())

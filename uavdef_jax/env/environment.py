@@ -19,7 +19,7 @@ from uavdef_jax.env.generator import initial_state
 from uavdef_jax.env.geometry import norm, outside_field
 from uavdef_jax.env.params import EnvParams, validate_params
 from uavdef_jax.env.spaces import Box
-from uavdef_jax.env.state import EnvState
+from uavdef_jax.env.state import EnvState, as_float32
 
 StepResult = tuple[jax.Array, EnvState, jax.Array, jax.Array, jax.Array, dict[str, jax.Array]]
 
@@ -60,9 +60,14 @@ class UAVDefenseEnv:
             params: env params.
 
         Returns:
-            obs [N, D], next state, reward [N] float32, terminated [] bool,
-            truncated [] bool, info (docs/model.md, "Info of env.step"; its
-            "final_observation" is the pre-reset observation).
+            obs [N, D] float32 (positions / field_size, velocities / enemy_speed),
+            next state, reward [N] float32 (one per UAV), terminated [] bool
+            (outcomes 1-3), truncated [] bool (outcome 4, timeout), and info
+            (docs/model.md, "Info of env.step"; "final_observation" is the
+            observation before the auto-reset, for bootstrapping at truncation).
+
+        Raises:
+            ValueError: at trace time, if `action` is not [N, 2].
         """
         return self.step_with_draws(state, action, sample_step_draws(key, params), params)
 
@@ -80,10 +85,14 @@ class UAVDefenseEnv:
         info = {**info, "final_observation": final_obs}
         return next_obs, next_state, rewards, terminated, truncated, info
 
-    def step_env(
+    def step_without_reset(
         self, state: EnvState, action: jax.Array, draws: StepDraws, params: EnvParams
     ) -> StepResult:
-        """One cycle without auto-reset (the returned state may be a finished episode)."""
+        """One cycle without auto-reset (the returned state may be a finished episode).
+
+        Same returns as `step`, except that the state and observation are those
+        after the step even when it ends the episode (no "final_observation").
+        """
         next_state, rewards, terminated, truncated, info = self._advance(
             state, action, draws, params
         )
@@ -93,6 +102,11 @@ class UAVDefenseEnv:
         self, state: EnvState, action: jax.Array, draws: StepDraws, params: EnvParams
     ) -> tuple[EnvState, jax.Array, jax.Array, jax.Array, dict[str, jax.Array]]:
         """The physics of one cycle: next state, rewards, terminated, truncated, info."""
+        if action.shape != (params.num_uavs, 2):
+            raise ValueError(
+                f"action has shape {action.shape}; expected (num_uavs, 2) = "
+                f"({params.num_uavs}, 2) for one episode (vmap for a batch)"
+            )
         accel, invalid_actions = dynamics.sanitize_actions(action, params)
         uav_pos, uav_vel = dynamics.move_uavs(state.uav_pos, state.uav_vel, accel, params)
         crashed = outside_field(uav_pos, params.field_size)
@@ -109,7 +123,7 @@ class UAVDefenseEnv:
             state.enemy_pos, state.target_pos, enemy_pos, target_pos, params.hit_radius
         )
 
-        detected = sensing.detect_enemy(enemy_pos, uav_pos, draws.detection_noise, params)
+        detected = sensing.detect_enemy(enemy_pos, enemy_distance, draws.detection_noise, params)
         step_count = state.step_count + 1
         outcome = reward.outcome_code(
             enemy_destroyed, target_destroyed, jnp.any(crashed), step_count, params
@@ -120,7 +134,7 @@ class UAVDefenseEnv:
         )
         rewards = reward.uav_rewards(outcome, crashed, kills, shaping, params)
 
-        next_state = state.replace(
+        next_state = as_float32(state.replace(
             uav_pos=uav_pos,
             uav_vel=uav_vel,
             uav_cooldown=cooldown,
@@ -129,7 +143,7 @@ class UAVDefenseEnv:
             enemy_pos=enemy_pos,
             target_pos=target_pos,
             step_count=step_count,
-        )
+        ))
         terminated = (outcome != reward.RUNNING) & (outcome != reward.TIMEOUT)
         info = {
             "outcome": outcome,
@@ -141,7 +155,7 @@ class UAVDefenseEnv:
             "fired": fired,
             "kills": kills,
         }
-        return next_state, rewards, terminated, outcome == reward.TIMEOUT, info
+        return next_state, rewards.astype(jnp.float32), terminated, outcome == reward.TIMEOUT, info
 
     def observe(self, state: EnvState, params: EnvParams) -> jax.Array:
         """Observation [N, D] of a state."""
@@ -154,11 +168,12 @@ class UAVDefenseEnv:
                    shape, np.dtype(np.float32))
 
     def action_space(self, params: EnvParams) -> Box:
-        """Actions: float32 [N, 2], (a_par, a_perp) within +-(2, 1) units/s^2 by default."""
-        high = np.broadcast_to(
-            np.array([params.accel_tangential_max, params.accel_normal_max], np.float32),
-            (params.num_uavs, 2),
-        )
+        """Actions: float32 [N, 2], (a_par, a_perp) within +-(2, 1) units/s^2 by default.
+
+        Works with traced params too (the bounds are then traced arrays).
+        """
+        bound = jnp.stack([params.accel_tangential_max, params.accel_normal_max])
+        high = jnp.broadcast_to(bound.astype(jnp.float32), (params.num_uavs, 2))
         return Box(-high, high, (params.num_uavs, 2), np.dtype(np.float32))
 
 
@@ -167,21 +182,29 @@ _TUPLE_FIELDS = {
 }
 
 
+def _as_pair(name: str, value: Any) -> tuple[float, float]:
+    try:
+        pair = tuple(float(v) for v in value)
+    except (TypeError, ValueError):
+        pair = ()
+    if len(pair) != 2:
+        raise ValueError(f"EnvParams.{name}={value!r} is invalid: allowed a pair of numbers (x, y)")
+    return pair
+
+
 def make_params(num_uavs: int = 5, **overrides: Any) -> EnvParams:
     """Validated `EnvParams` from MODEL.md's defaults plus overrides.
 
     Raises:
         ValueError: an unknown field name or a value outside its allowed range.
     """
-    known = {f.name for f in dataclasses.fields(EnvParams)}
+    known = {f.name for f in dataclasses.fields(EnvParams)} - {"num_uavs"}
     unknown = sorted(set(overrides) - known)
     if unknown:
-        raise ValueError(f"unknown EnvParams field(s) {unknown}; known fields: {sorted(known)}")
+        raise ValueError(f"unknown EnvParams field(s) {unknown} (num_uavs is the first "
+                         f"argument); known fields: {sorted(known)}")
     for name in _TUPLE_FIELDS & set(overrides):
-        value = overrides[name]
-        if np.shape(value) != (2,):
-            raise ValueError(f"EnvParams.{name}={value!r} is invalid: allowed a pair (x, y)")
-        overrides[name] = tuple(float(v) for v in value)
+        overrides[name] = _as_pair(name, overrides[name])
     return validate_params(EnvParams(num_uavs=num_uavs, **overrides))
 
 

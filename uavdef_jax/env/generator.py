@@ -6,13 +6,15 @@ import jax
 import jax.numpy as jnp
 
 from uavdef_jax.env.draws import ResetDraws
+from uavdef_jax.env.dynamics import COLLISION_COURSE, PURE_PURSUIT
+from uavdef_jax.env.geometry import norm
 from uavdef_jax.env.params import EnvParams
 from uavdef_jax.env.sensing import detect_enemy
-from uavdef_jax.env.state import EnvState
+from uavdef_jax.env.state import EnvState, as_float32
 
 
 def _in_box(u: jax.Array, low: tuple[float, float], high: tuple[float, float]) -> jax.Array:
-    low, high = jnp.asarray(low), jnp.asarray(high)
+    low, high = jnp.asarray(low, jnp.float32), jnp.asarray(high, jnp.float32)
     return low + u * (high - low)
 
 
@@ -38,16 +40,20 @@ def initial_state(draws: ResetDraws, params: EnvParams, episode_index: jax.Array
     angle = draws.uav_heading_u * params.uav_spawn_heading_max
     uav_vel = speed[:, None] * jnp.stack([jnp.cos(angle), jnp.sin(angle)], axis=-1)
     enemy = _in_box(draws.enemy_u, params.enemy_spawn_low, params.enemy_spawn_high)
-    guidance = (draws.guidance_u < params.collision_course_prob).astype(jnp.int32)
-    return EnvState(
+    guidance = jnp.where(
+        draws.guidance_u < params.collision_course_prob, COLLISION_COURSE, PURE_PURSUIT
+    ).astype(jnp.int32)
+    return as_float32(EnvState(
         uav_pos=uav_pos,
         uav_vel=uav_vel,
         uav_cooldown=jnp.zeros(params.num_uavs, jnp.int32),
-        detected_enemy_pos=detect_enemy(enemy, uav_pos, draws.detection_noise, params),
-        detected_enemy_vel=jnp.zeros((params.num_uavs, 2)),
+        detected_enemy_pos=detect_enemy(
+            enemy, norm(enemy - uav_pos), draws.detection_noise, params
+        ),
+        detected_enemy_vel=jnp.zeros((params.num_uavs, 2), jnp.float32),
         enemy_pos=enemy,
         target_pos=target,
         guidance=guidance,
         step_count=jnp.zeros((), jnp.int32),
         episode_index=jnp.asarray(episode_index, jnp.int32),
-    )
+    ))

@@ -7,10 +7,12 @@ are static (`pytree_node=False`) and must match across a vmapped batch.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import numbers
 from typing import Any
 
+import numpy as np
 from flax import struct
 
 OBSERVATION_MODES = ("paper", "egocentric")
@@ -122,75 +124,91 @@ def _fail(field: str, value: Any, allowed: str) -> None:
     raise ValueError(f"EnvParams.{field}={value!r} is invalid: allowed {allowed}")
 
 
-def _check_box(params: EnvParams, name: str) -> None:
-    low, high = getattr(params, f"{name}_low"), getattr(params, f"{name}_high")
-    for axis in range(2):
-        if not 0.0 <= low[axis] <= high[axis] <= params.field_size:
-            _fail(f"{name}_low/high", (low, high),
-                  f"0 <= low <= high <= field_size={params.field_size} on each axis")
+def _is_int(value: Any) -> bool:
+    return isinstance(value, numbers.Integral) and not isinstance(value, bool)
+
+
+def _numbers(params: EnvParams, name: str) -> np.ndarray:
+    """A traced field as a float64 array (any batch shape); fails unless finite numbers."""
+    value = getattr(params, name)
+    try:
+        array = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        _fail(name, value, "numbers")
+    if not np.all(np.isfinite(array)):
+        _fail(name, value, "finite numbers")
+    return array
+
+
+def _require(ok: Any, params: EnvParams, name: str, allowed: str) -> None:
+    if not np.all(ok):
+        _fail(name, getattr(params, name), allowed)
+
+
+def _traced_field_names() -> list[str]:
+    return [f.name for f in dataclasses.fields(EnvParams) if f.metadata.get("pytree_node", True)]
 
 
 def validate_params(params: EnvParams) -> EnvParams:
     """Check concrete params; raise ValueError naming the first bad field.
 
-    Returns the params unchanged so it can be chained. Must be called on
-    concrete (not traced) values, e.g. in `make`.
+    Traced fields may hold arrays with a batch shape (params stacked for `vmap`);
+    every element is checked. Must be called on concrete (not traced) values,
+    as `make` does. Returns the params unchanged so it can be chained.
     """
-    if not isinstance(params.num_uavs, numbers.Integral) or not 1 <= params.num_uavs <= MAX_UAVS:
+    if not _is_int(params.num_uavs) or not 1 <= params.num_uavs <= MAX_UAVS:
         _fail("num_uavs", params.num_uavs, f"an integer in [1, {MAX_UAVS}]")
-    if not isinstance(params.num_neighbours, numbers.Integral) or params.num_neighbours < 0:
-        _fail("num_neighbours", params.num_neighbours, "an integer >= 0")
+    if not _is_int(params.num_neighbours) or not 0 <= params.num_neighbours < MAX_UAVS:
+        _fail("num_neighbours", params.num_neighbours, f"an integer in [0, {MAX_UAVS - 1}]")
     if params.observation_mode not in OBSERVATION_MODES:
         _fail("observation_mode", params.observation_mode, f"one of {OBSERVATION_MODES}")
     if params.reward_mode not in REWARD_MODES:
         _fail("reward_mode", params.reward_mode, f"one of {REWARD_MODES}")
-    positive = ("field_size", "dt", "enemy_speed", "hit_radius", "attack_radius",
-                "kill_distance_scale", "kill_prob_coef", "uav_speed_min")
-    for name in positive:
-        value = getattr(params, name)
-        if not (isinstance(value, numbers.Real) and math.isfinite(value) and value > 0):
-            _fail(name, value, "a finite number > 0")
-    if not isinstance(params.max_steps, numbers.Integral) or params.max_steps < 1:
-        _fail("max_steps", params.max_steps, "an integer >= 1")
-    if not isinstance(params.attack_cooldown, numbers.Integral) or params.attack_cooldown < 1:
-        _fail("attack_cooldown", params.attack_cooldown, "an integer >= 1")
-    if params.uav_speed_min > params.uav_speed_max:
-        _fail("uav_speed_min", params.uav_speed_min,
-              f"<= uav_speed_max={params.uav_speed_max}")
+    v = {name: _numbers(params, name) for name in _traced_field_names()}
+    for name in ("max_steps", "attack_cooldown"):
+        value = np.asarray(getattr(params, name))
+        if value.dtype == bool or not np.issubdtype(value.dtype, np.integer):
+            _fail(name, getattr(params, name), "an integer >= 1")
+        _require(value >= 1, params, name, "an integer >= 1")
+    for name in ("field_size", "dt", "enemy_speed", "hit_radius", "attack_radius",
+                 "kill_distance_scale", "kill_prob_coef", "uav_speed_min"):
+        _require(v[name] > 0, params, name, "a finite number > 0")
     for name in ("accel_tangential_max", "accel_normal_max", "uav_spawn_half_height",
                  "uav_spawn_gap_min", "detection_noise_ratio", "threat_coef"):
-        if not getattr(params, name) >= 0:
-            _fail(name, getattr(params, name), "a number >= 0")
-    if params.uav_spawn_gap_min > params.uav_spawn_gap_max:
-        _fail("uav_spawn_gap_min", params.uav_spawn_gap_min,
-              f"<= uav_spawn_gap_max={params.uav_spawn_gap_max}")
-    if not 0.0 <= params.uav_spawn_heading_max <= 2 * math.pi:
-        _fail("uav_spawn_heading_max", params.uav_spawn_heading_max, "[0, 2*pi]")
-    if not 0.0 <= params.collision_course_prob <= 1.0:
-        _fail("collision_course_prob", params.collision_course_prob, "[0, 1]")
-    if not 0.0 < params.kill_prob_max <= 1.0:
-        _fail("kill_prob_max", params.kill_prob_max, "(0, 1]")
-    if params.attack_radius > zero_kill_distance(params):
-        _fail("attack_radius", params.attack_radius,
-              f"(0, {zero_kill_distance(params):.4f}]: beyond that the kill probability is 0")
-    _check_box(params, "target_spawn")
-    _check_box(params, "enemy_spawn")
-    _check_uav_spawn_inside(params)
-    target_speed = math.hypot(*params.target_velocity)
-    if target_speed >= params.enemy_speed:
-        _fail("target_velocity", params.target_velocity,
-              f"a speed below enemy_speed={params.enemy_speed} (collision course needs it)")
+        _require(v[name] >= 0, params, name, "a finite number >= 0")
+    _require(v["uav_speed_min"] <= v["uav_speed_max"], params, "uav_speed_min",
+             f"<= uav_speed_max={params.uav_speed_max}")
+    _require(v["uav_spawn_gap_min"] <= v["uav_spawn_gap_max"], params, "uav_spawn_gap_min",
+             f"<= uav_spawn_gap_max={params.uav_spawn_gap_max}")
+    _require((v["uav_spawn_heading_max"] >= 0) & (v["uav_spawn_heading_max"] <= 2 * math.pi),
+             params, "uav_spawn_heading_max", "[0, 2*pi]")
+    _require((v["collision_course_prob"] >= 0) & (v["collision_course_prob"] <= 1), params,
+             "collision_course_prob", "[0, 1]")
+    _require((v["kill_prob_max"] > 0) & (v["kill_prob_max"] <= 1), params, "kill_prob_max",
+             "(0, 1]")
+    zero_kill = v["kill_distance_scale"] * np.sqrt(v["kill_prob_max"] / v["kill_prob_coef"])
+    _require(v["attack_radius"] <= zero_kill, params, "attack_radius",
+             f"(0, {np.min(zero_kill):.4f}]: beyond that the kill probability is 0")
+    for box in ("target_spawn", "enemy_spawn"):
+        low, high = v[f"{box}_low"], v[f"{box}_high"]
+        _require((low >= 0) & (low <= high) & (high <= v["field_size"]), params, f"{box}_low",
+                 f"0 <= {box}_low <= {box}_high <= field_size on each axis "
+                 f"(high: {getattr(params, f'{box}_high')!r})")
+    _check_uav_spawn_inside(params, v)
+    target_speed = np.hypot(v["target_velocity"][0], v["target_velocity"][1])
+    _require(target_speed < v["enemy_speed"], params, "target_velocity",
+             f"a speed below enemy_speed={params.enemy_speed} (collision course needs it)")
     return params
 
 
-def _check_uav_spawn_inside(params: EnvParams) -> None:
+def _check_uav_spawn_inside(params: EnvParams, v: dict[str, np.ndarray]) -> None:
     """UAV spawn boxes (beside every possible target spawn) lie inside the field."""
-    x_low = params.target_spawn_low[0] - params.uav_spawn_gap_max
-    x_high = params.target_spawn_high[0] + params.uav_spawn_gap_max
-    y_low = params.target_spawn_low[1] - params.uav_spawn_half_height
-    y_high = params.target_spawn_high[1] + params.uav_spawn_half_height
-    if x_low < 0 or y_low < 0 or x_high > params.field_size or y_high > params.field_size:
-        _fail("uav_spawn_gap_max/uav_spawn_half_height",
-              (params.uav_spawn_gap_max, params.uav_spawn_half_height),
-              "values keeping the UAV spawn boxes inside the field "
-              f"(they span x [{x_low}, {x_high}], y [{y_low}, {y_high}])")
+    x_low = v["target_spawn_low"][0] - v["uav_spawn_gap_max"]
+    x_high = v["target_spawn_high"][0] + v["uav_spawn_gap_max"]
+    y_low = v["target_spawn_low"][1] - v["uav_spawn_half_height"]
+    y_high = v["target_spawn_high"][1] + v["uav_spawn_half_height"]
+    inside = (x_low >= 0) & (y_low >= 0) & (x_high <= v["field_size"]) & (y_high <= v["field_size"])
+    _require(inside, params, "uav_spawn_gap_max",
+             "values (with uav_spawn_half_height) keeping the UAV spawn boxes inside the field "
+             f"(they span x [{np.min(x_low)}, {np.max(x_high)}], "
+             f"y [{np.min(y_low)}, {np.max(y_high)}])")

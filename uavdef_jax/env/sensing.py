@@ -4,8 +4,9 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
-from uavdef_jax.env.geometry import heading, norm
+from uavdef_jax.env.geometry import heading
 from uavdef_jax.env.params import EnvParams
 from uavdef_jax.env.state import EnvState
 
@@ -14,15 +15,21 @@ from uavdef_jax.env.state import EnvState
 RANKING_MAX_UAVS = 16
 
 # Outward normals of the boundaries in the order x = 0, y = 0, x = F, y = F.
-_BOUNDARY_ANGLES = jnp.array([jnp.pi, -jnp.pi / 2, 0.0, jnp.pi / 2])
+_BOUNDARY_ANGLES = np.array([np.pi, -np.pi / 2, 0.0, np.pi / 2], np.float32)
 
 
 def detect_enemy(
-    enemy_pos: jax.Array, uav_pos: jax.Array, noise: jax.Array, params: EnvParams
+    enemy_pos: jax.Array, enemy_distance: jax.Array, noise: jax.Array, params: EnvParams
 ) -> jax.Array:
-    """Noisy enemy positions [N, 2] seen by each UAV, sigma = ratio * distance per axis."""
-    distance = norm(enemy_pos - uav_pos)[:, None]
-    return enemy_pos + params.detection_noise_ratio * distance * noise
+    """Noisy enemy positions [N, 2] seen by each UAV.
+
+    Args:
+        enemy_pos: [2] true enemy position.
+        enemy_distance: [N] true UAV-enemy distances; the noise sigma per axis is
+            `detection_noise_ratio * distance`.
+        noise: [N, 2] standard normal draws.
+    """
+    return enemy_pos + params.detection_noise_ratio * enemy_distance[:, None] * noise
 
 
 def nearest_neighbours(pos: jax.Array, k: int) -> tuple[jax.Array, jax.Array]:
@@ -37,6 +44,8 @@ def nearest_neighbours(pos: jax.Array, k: int) -> tuple[jax.Array, jax.Array]:
         of a swarm with fewer than k + 1 UAVs).
     """
     n = pos.shape[0]
+    if k == 0:
+        return jnp.zeros((n, 0), jnp.int32), jnp.zeros((n, 0), bool)
     x, y = pos[:, 0], pos[:, 1]
     sq_dist = (x[:, None] - x[None, :]) ** 2 + (y[:, None] - y[None, :]) ** 2
     sq_dist = jnp.where(jnp.eye(n, dtype=bool), jnp.inf, sq_dist)
@@ -88,7 +97,7 @@ def _boundary_distance_and_bearing(
     nearest = jnp.argmin(gaps, axis=-1)
     direction = heading(vel)
     own_angle = jnp.arctan2(direction[:, 1], direction[:, 0])
-    bearing = _BOUNDARY_ANGLES[nearest] - own_angle
+    bearing = jnp.asarray(_BOUNDARY_ANGLES)[nearest] - own_angle
     return jnp.min(gaps, axis=-1), jnp.mod(bearing + jnp.pi, 2 * jnp.pi) - jnp.pi
 
 
@@ -109,7 +118,8 @@ def observe(state: EnvState, params: EnvParams) -> jax.Array:
             ],
             axis=-1,
         )
-        return jnp.concatenate([own, _gather_neighbours(own[:, 2:], indices, valid)], axis=-1)
+        obs = jnp.concatenate([own, _gather_neighbours(own[:, 2:], indices, valid)], axis=-1)
+        return obs.astype(jnp.float32)
 
     pos, vel = state.uav_pos, state.uav_vel
     boundary_distance, boundary_bearing = _boundary_distance_and_bearing(
@@ -134,4 +144,4 @@ def observe(state: EnvState, params: EnvParams) -> jax.Array:
     )[:, None, :]
     scale = jnp.array([scale_pos, scale_pos, scale_vel, scale_vel] * 2)
     neighbours = jnp.where(valid[..., None], neighbours / scale, 0.0).reshape(n, -1)
-    return jnp.concatenate([own, neighbours], axis=-1)
+    return jnp.concatenate([own, neighbours], axis=-1).astype(jnp.float32)

@@ -12,14 +12,16 @@ import numpy as np
 class Box(NamedTuple):
     """A box of arrays: `shape`, `dtype`, element-wise `low` and `high` (broadcastable)."""
 
-    low: np.ndarray
-    high: np.ndarray
+    low: np.ndarray | jax.Array
+    high: np.ndarray | jax.Array
     shape: tuple[int, ...]
     dtype: np.dtype
 
     def sample(self, key: jax.Array) -> jax.Array:
         """Uniform sample; requires finite bounds."""
-        if not (np.all(np.isfinite(self.low)) and np.all(np.isfinite(self.high))):
+        if isinstance(self.low, np.ndarray) and not (
+            np.all(np.isfinite(self.low)) and np.all(np.isfinite(self.high))
+        ):
             raise ValueError("Box.sample needs finite low and high")
         return jax.random.uniform(
             key, self.shape, self.dtype, jnp.asarray(self.low), jnp.asarray(self.high)

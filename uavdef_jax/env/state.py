@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import jax
+import jax.numpy as jnp
 from flax import struct
 
 
@@ -23,3 +24,10 @@ class EnvState:
     guidance: jax.Array  # [] int32, 0 pure pursuit, 1 collision course
     step_count: jax.Array  # [] int32, cycles elapsed in this episode
     episode_index: jax.Array  # [] int32, episodes started in this env slot before this one
+
+
+def as_float32(state: EnvState) -> EnvState:
+    """Cast the float fields to float32 (they stay so even with jax_enable_x64)."""
+    return jax.tree.map(
+        lambda x: x.astype(jnp.float32) if jnp.issubdtype(x.dtype, jnp.floating) else x, state
+    )

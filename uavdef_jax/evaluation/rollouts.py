@@ -90,7 +90,9 @@ def _scan_episode(env, policy, params, key, num_steps):
         act_key, env_key = jax.random.split(step_key)
         action = policy(act_key, obs, params)
         draws = sample_step_draws(env_key, params)
-        obs, state, _, terminated, truncated, info = env.step_env(state, action, draws, params)
+        obs, state, _, terminated, truncated, info = env.step_without_reset(
+            state, action, draws, params
+        )
         frame = (state.uav_pos, state.enemy_pos, state.target_pos, info["fired"],
                  terminated | truncated, info["outcome"])
         return (obs, state), frame

@@ -23,18 +23,19 @@ def wilson_interval(successes: int, trials: int, z: float = 1.959964) -> tuple[f
 
 
 def _summary(outcome: np.ndarray, length: np.ndarray, crashes: np.ndarray) -> dict:
+    """Counts, success rate and interval, mean length; None where there are no episodes."""
     episodes = int(outcome.size)
     successes = int(np.sum(outcome == ENEMY_DESTROYED))
     low, high = wilson_interval(successes, episodes)
     return {
         "episodes": episodes,
-        "success_rate": successes / episodes if episodes else float("nan"),
+        "success_rate": successes / episodes if episodes else None,
         "success_ci95": [low, high],
         "outcomes": {
             name: int(np.sum(outcome == code)) for code, name in enumerate(OUTCOME_NAMES) if code
         },
-        "mean_episode_length": float(np.mean(length)) if episodes else float("nan"),
-        "crashed_uavs_per_episode": float(np.mean(crashes)) if episodes else float("nan"),
+        "mean_episode_length": float(np.mean(length)) if episodes else None,
+        "crashed_uavs_per_episode": float(np.mean(crashes)) if episodes else None,
     }
 
 
