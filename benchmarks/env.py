@@ -403,12 +403,13 @@ def markdown_section(report: dict[str, Any]) -> str:
     return "\n".join(lines + ([""] + notes if notes else []) + [MARKER_END]) + "\n"
 
 
-def update_markdown(path: Path, section: str) -> None:
-    """Replace the marked section of `path` (or append it); create the file if missing."""
+def update_markdown(path: Path, section: str,
+                    markers: tuple[str, str] = (MARKER_START, MARKER_END)) -> None:
+    """Replace the `markers`-delimited section of `path` (or append it); create it if missing."""
     text = path.read_text() if path.exists() else "# Benchmarks\n"
-    start, end = text.find(MARKER_START), text.find(MARKER_END)
+    start, end = text.find(markers[0]), text.find(markers[1])
     if start >= 0 and end > start:
-        text = text[:start] + section + text[end + len(MARKER_END):].lstrip("\n")
+        text = text[:start] + section + text[end + len(markers[1]):].lstrip("\n")
     else:
         text = text.rstrip("\n") + "\n\n" + section
     path.parent.mkdir(parents=True, exist_ok=True)

@@ -44,3 +44,21 @@ def test_quick_benchmark_writes_json_and_replaces_its_markdown_section(tmp_path,
     assert report["table"][0]["ours_over_simple_tag"] is None
     assert rerun.count(env_bench.MARKER_START) == rerun.count(env_bench.MARKER_END) == 1
     assert rerun.startswith("# Benchmarks\n\nIntro kept.\n") and rerun.count("\n| 4 | 5 | ") == 1
+
+
+def test_breakdown_writes_every_variant_and_its_own_section(tmp_path):
+    from benchmarks import env_breakdown
+
+    markdown = tmp_path / "BENCHMARKS.md"
+    markdown.write_text("# Benchmarks\n\nKept.\n")
+    out = tmp_path / "breakdown.json"
+    argv = ["--num-envs", "4", "--steps", "3", "--repeats", "1", "--out", str(out),
+            "--markdown", str(markdown)]
+    assert env_breakdown.main(argv) == 0
+    assert env_breakdown.main(argv) == 0
+    rows = json.loads(out.read_text())["rows"]
+    assert [r["variant"] for r in rows][0] == "env.step" and len(rows) == 5
+    assert all(r["ms_per_step"] > 0 for r in rows)
+    text = markdown.read_text()
+    assert text.startswith("# Benchmarks\n\nKept.\n")
+    assert text.count(env_breakdown.MARKERS[0]) == 1 and "| env.step |" in text
