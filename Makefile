@@ -34,6 +34,7 @@ demo: $(STAMP)
 
 bench: $(BENCH_STAMP)
 	$(PY) -m benchmarks.env
+	$(PY) -m benchmarks.env_breakdown
 
 clean:
 	rm -rf $(VENV) .pytest_cache .ruff_cache .hypothesis
