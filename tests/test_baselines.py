@@ -34,7 +34,7 @@ def test_policies_are_jittable_and_within_bounds(name, env_and_params):
 def test_heuristics_rank_as_designed(success_rates):
     rate = {name: s["success_rate"] for name, s in success_rates.items()}
     assert rate["random"] < rate["pursuit"] < rate["intercept"], rate
-    assert rate["intercept"] > 0.9, rate
+    assert rate["intercept"] > 0.97, rate
 
 
 def test_summary_counts_add_up(success_rates):

@@ -13,6 +13,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
+from uavdef_jax.env.dynamics import COLLISION_COURSE, enemy_velocity
 from uavdef_jax.env.geometry import dot, norm, rotate_90, unit
 from uavdef_jax.env.params import EnvParams
 
@@ -81,20 +82,21 @@ def pursuit_policy(key: jax.Array, obs: jax.Array, params: EnvParams) -> jax.Arr
 def intercept_policy(key: jax.Array, obs: jax.Array, params: EnvParams) -> jax.Array:
     """Lead the enemy's predicted position and brake before the meeting.
 
-    The enemy is assumed to fly at `enemy_speed` straight at the target (true
-    for pure pursuit, close to it for collision course); each UAV aims at the
-    point the enemy will reach after the time-to-go of a head-on meeting, and
-    brakes to its minimum speed within BRAKE_TIME of it, which lengthens the
+    Each UAV predicts the enemy's velocity from its own detection with the
+    collision-course law (which needs only the model's constant target velocity
+    and enemy speed; for a pure-pursuit enemy it is a close approximation), aims
+    at the point the enemy will reach after the time-to-go of a head-on meeting,
+    and brakes to its minimum speed within BRAKE_TIME of it, which lengthens the
     time the enemy spends inside the attack radius.
     """
     del key
     view = decode_observation(obs, params)
-    enemy_dir = unit(view.target - view.enemy)
+    predict = jax.vmap(enemy_velocity, in_axes=(0, 0, None, None))
+    enemy_vel = predict(view.enemy, view.target, COLLISION_COURSE, params)  # [N, 2]
     distance = norm(view.enemy - view.pos)
-    closing_speed = params.enemy_speed + norm(view.vel)
-    time_to_go = distance / closing_speed
+    time_to_go = distance / (params.enemy_speed + norm(view.vel))
     lead = jnp.minimum(time_to_go, norm(view.target - view.enemy) / params.enemy_speed)
-    aim_point = view.enemy + (params.enemy_speed * lead)[:, None] * enemy_dir
+    aim_point = view.enemy + lead[:, None] * enemy_vel
     throttle = jnp.where(time_to_go < BRAKE_TIME, -params.accel_tangential_max,
                          params.accel_tangential_max)
     return steer(view.vel, aim_point - view.pos, throttle, params)
