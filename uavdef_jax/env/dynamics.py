@@ -55,7 +55,7 @@ def enemy_velocity(
     """Velocity [2] of the enemy under its guidance law (0 pursuit, 1 collision course)."""
     line_of_sight = unit(target_pos - enemy_pos)
     lateral = rotate_90(line_of_sight)
-    target_velocity = jnp.asarray(params.target_velocity, jnp.float32)
+    target_velocity = jnp.asarray(params.target_velocity)
     sin_lead = jnp.clip(dot(target_velocity, lateral) / params.enemy_speed, -1.0, 1.0)
     collision_heading = jnp.sqrt(1.0 - sin_lead**2) * line_of_sight + sin_lead * lateral
     direction = jnp.where(guidance == COLLISION_COURSE, collision_heading, line_of_sight)
@@ -68,5 +68,5 @@ def move_enemy_and_target(
     """Advance the enemy (guided at the target's current position) and the target."""
     velocity = enemy_velocity(enemy_pos, target_pos, guidance, params)
     new_enemy = enemy_pos + params.dt * velocity
-    new_target = target_pos + params.dt * jnp.asarray(params.target_velocity, jnp.float32)
+    new_target = target_pos + params.dt * jnp.asarray(params.target_velocity)
     return new_enemy, new_target

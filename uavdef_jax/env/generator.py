@@ -14,7 +14,7 @@ from uavdef_jax.env.state import EnvState, as_float32
 
 
 def _in_box(u: jax.Array, low: tuple[float, float], high: tuple[float, float]) -> jax.Array:
-    low, high = jnp.asarray(low, jnp.float32), jnp.asarray(high, jnp.float32)
+    low, high = jnp.asarray(low), jnp.asarray(high)
     return low + u * (high - low)
 
 
@@ -50,7 +50,7 @@ def initial_state(draws: ResetDraws, params: EnvParams, episode_index: jax.Array
         detected_enemy_pos=detect_enemy(
             enemy, norm(enemy - uav_pos), draws.detection_noise, params
         ),
-        detected_enemy_vel=jnp.zeros((params.num_uavs, 2), jnp.float32),
+        detected_enemy_vel=jnp.zeros((params.num_uavs, 2)),
         enemy_pos=enemy,
         target_pos=target,
         guidance=guidance,

@@ -115,9 +115,11 @@ class EnvParams:
         return 10 + 8 * self.num_neighbours
 
 
-def zero_kill_distance(params: EnvParams) -> float:
-    """Distance at which the kill probability reaches 0 (4.74 by default)."""
-    return params.kill_distance_scale * math.sqrt(params.kill_prob_max / params.kill_prob_coef)
+def zero_kill_distance(params: EnvParams) -> np.ndarray:
+    """Distance at which the kill probability reaches 0 (4.74 by default; batched params too)."""
+    scale, p_max, coef = (np.asarray(getattr(params, name), np.float64) for name in
+                          ("kill_distance_scale", "kill_prob_max", "kill_prob_coef"))
+    return scale * np.sqrt(p_max / coef)
 
 
 def _fail(field: str, value: Any, allowed: str) -> None:
@@ -186,7 +188,7 @@ def validate_params(params: EnvParams) -> EnvParams:
              "collision_course_prob", "[0, 1]")
     _require((v["kill_prob_max"] > 0) & (v["kill_prob_max"] <= 1), params, "kill_prob_max",
              "(0, 1]")
-    zero_kill = v["kill_distance_scale"] * np.sqrt(v["kill_prob_max"] / v["kill_prob_coef"])
+    zero_kill = zero_kill_distance(params)
     _require(v["attack_radius"] <= zero_kill, params, "attack_radius",
              f"(0, {np.min(zero_kill):.4f}]: beyond that the kill probability is 0")
     for box in ("target_spawn", "enemy_spawn"):
