@@ -4,8 +4,9 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed-dev
 BENCH_STAMP := $(VENV)/.installed-bench
+RUN_DIR ?= runs/default
 
-.PHONY: install test lint demo bench clean
+.PHONY: install test lint train demo bench clean
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -25,6 +26,13 @@ lint: $(STAMP)
 test: lint
 	$(PY) -m pytest -q
 
+# Trains configs/default.yaml into $(RUN_DIR) (continuing it if it exists) and evaluates the
+# policy with the best greedy success during training on 2048 fresh episodes.
+train: $(STAMP)
+	$(PY) train.py --config configs/default.yaml --run-dir $(RUN_DIR) \
+		$$(test -f $(RUN_DIR)/config.yaml && echo --resume)
+	$(PY) -m uavdef_jax.evaluate --run-dir $(RUN_DIR) --num-uavs 5 --checkpoint best
+
 demo: $(STAMP)
 	mkdir -p figures
 	for policy in random pursuit intercept; do \
@@ -35,6 +43,8 @@ demo: $(STAMP)
 bench: $(BENCH_STAMP)
 	$(PY) -m benchmarks.env
 	$(PY) -m benchmarks.env_breakdown
+	$(PY) -m benchmarks.replay
+	$(PY) -m benchmarks.train
 
 clean:
 	rm -rf $(VENV) .pytest_cache .ruff_cache .hypothesis

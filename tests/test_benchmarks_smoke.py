@@ -62,3 +62,62 @@ def test_breakdown_writes_every_variant_and_its_own_section(tmp_path):
     text = markdown.read_text()
     assert text.startswith("# Benchmarks\n\nKept.\n")
     assert text.count(env_breakdown.MARKERS[0]) == 1 and "| env.step |" in text
+
+
+def test_train_benchmark_times_both_modes_and_writes_its_section(tmp_path):
+    from pathlib import Path
+
+    from benchmarks import train as train_bench
+
+    config = Path(__file__).resolve().parents[1] / "configs" / "paper.yaml"
+    markdown = tmp_path / "BENCHMARKS.md"
+    markdown.write_text("# Benchmarks\n\nKept.\n")
+    out = tmp_path / "train.json"
+    argv = ["--num-envs", "4", "--iterations", "2", "--repeats", "1", "--out", str(out),
+            "--markdown", str(markdown), "--config", str(config), "--set",
+            "train.num_envs=4", "replay.capacity=16", "replay.batch_size=8",
+            "agent.actor_hidden=[8]", "agent.critic_hidden=[8]"]
+    assert train_bench.main(argv) == 0
+    [row] = json.loads(out.read_text())["rows"]
+    assert (row["num_envs"], row["capacity"], row["warmup_iterations"]) == (4, 16, 1)
+    for mode in ("fused", "unfused"):
+        entry = row[mode]
+        assert entry["compile_s"] > 0 and len(entry["times_s"]) == 1
+        assert entry["agent_steps_per_s_best"] == pytest.approx(5 * entry["env_steps_per_s_best"])
+        assert entry["updates_per_s_best"] == pytest.approx(entry["env_steps_per_s_best"] / 4)
+    assert row["ratio_best"] > 0 and set(row["piece_ms"]) == {"split", "collect", "store", "learn"}
+    assert row["max_abs_actor_param_diff"] < 1e-5  # the loop computes what the program does
+    text = markdown.read_text()
+    assert text.startswith("# Benchmarks\n\nKept.\n")
+    assert text.count(train_bench.MARKERS[0]) == 1 and "\n| 4 | " in text
+
+
+def test_replay_benchmark_writes_json_and_its_own_section(tmp_path):
+    from benchmarks import replay as replay_bench
+
+    markdown = tmp_path / "BENCHMARKS.md"
+    markdown.write_text("# Benchmarks\n\nKept.\n")
+    out = tmp_path / "replay.json"
+    argv = ["--capacity-log2", "8", "--add-batch-size", "48", "--sample-batch-size", "8",
+            "--update-size", "8", "--repeats", "2", "--loop-steps", "2", "--out", str(out),
+            "--markdown", str(markdown)]
+    assert replay_bench.main(argv) == 0
+    report = json.loads(out.read_text())
+    assert {"cpu", "cores", "jax", "date"} <= set(report["machine"])
+    ops = {row["op"]: row for row in report["table"]}
+    assert list(ops) == [*replay_bench.OPS, "dispatch"]
+    assert all(ops[op]["ours_call_us"] > 0 and ops[op]["ours_loop_us"] > 0
+               for op in replay_bench.OPS)
+    text = markdown.read_text()
+    assert text.startswith("# Benchmarks\n\nKept.\n") and "| add 48 |" in text
+
+    # Without the bench extra: flashbax's columns are dashes and the reason is noted.
+    report["measurements"] = [r for r in report["measurements"] if r["impl"] == "ours"]
+    report["unavailable"] = {"flashbax": "flashbax not importable"}
+    report["table"] = replay_bench.comparison_rows(report["measurements"])
+    assert all(row["flashbax_call_us"] is None for row in report["table"])
+    replay_bench.update_markdown(markdown, replay_bench.markdown_section(report),
+                                 replay_bench.MARKERS)
+    rerun = markdown.read_text()
+    assert rerun.count(replay_bench.MARKERS[0]) == rerun.count(replay_bench.MARKERS[1]) == 1
+    assert rerun.startswith("# Benchmarks\n\nKept.\n") and "flashbax not importable" in rerun

@@ -127,8 +127,9 @@ def test_kill_and_crash_on_one_step_rewards(reward_mode):
     np.testing.assert_array_equal(np.asarray(rewards), expected)
 
 
-def test_shaping_reward_by_hand():
-    _, params = uavdef_jax.make(num_uavs=1)
+@pytest.mark.parametrize(("approach_coef", "threat_coef"), [(1.0, 20.0), (0.0, 2.0), (0.5, 20.0)])
+def test_shaping_reward_by_hand(approach_coef, threat_coef):
+    _, params = uavdef_jax.make(num_uavs=1, approach_coef=approach_coef, threat_coef=threat_coef)
     env, state, draws = _scene(params, [[40.0, 40.0]], [[3.0, 4.0]], [70.0, 80.0], [20.0, 20.0])
     _, stepped, rewards, *_ = env.step_without_reset(state, jnp.zeros((1, 2)), draws, params)
     uav0, uav1 = np.array([40.0, 40.0]), np.asarray(stepped.uav_pos[0])
@@ -136,8 +137,9 @@ def test_shaping_reward_by_hand():
     target1 = np.asarray(stepped.target_pos)
     d0, d1 = np.linalg.norm(enemy0 - uav0), np.linalg.norm(enemy1 - uav1)
     approach = np.dot([3.0, 4.0], (enemy0 - uav0) / d0)
-    expected = (d0 - d1) + approach - 20.0 / np.linalg.norm(enemy1 - target1)
-    assert float(rewards[0]) == pytest.approx(expected, rel=1e-5)
+    expected = (approach_coef * ((d0 - d1) + approach)
+                - threat_coef / np.linalg.norm(enemy1 - target1))
+    assert float(rewards[0]) == pytest.approx(expected, rel=1e-5, abs=1e-6)
 
 
 def test_step_without_reset_keeps_the_finished_episode():

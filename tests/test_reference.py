@@ -133,10 +133,11 @@ def test_reference_agrees_over_thousands_of_steps_with_every_outcome():
     "overrides",
     [
         {"num_uavs": 1},
-        {"num_uavs": 2, "observation_mode": "egocentric"},
+        {"num_uavs": 2, "observation_mode": "egocentric", "approach_coef": 0.0,
+         "threat_coef": 2.0, "crash_reward": -100.0},
         {"num_uavs": 30, "observation_mode": "egocentric", "reward_mode": "shooter"},
     ],
-    ids=["1uav", "2uav-egocentric", "30uav-egocentric-shooter"],
+    ids=["1uav", "2uav-egocentric-tuned-reward", "30uav-egocentric-shooter"],
 )
 def test_reference_agrees_for_other_swarms_and_modes(overrides):
     _, params = uavdef_jax.make(**overrides)

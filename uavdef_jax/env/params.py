@@ -66,6 +66,8 @@ class EnvParams:
         target_lost_reward: reward on target destroyed (-100).
         crash_reward: reward of a UAV that left the field (-10).
         threat_coef: weight of the ``-threat_coef / d_ct`` shaping term (20).
+        approach_coef: weight of the approach terms ``(d - d') + v cos(beta)``
+            of the shaping reward (1, as in MODEL.md).
     """
 
     num_uavs: int = struct.field(pytree_node=False, default=5)
@@ -108,6 +110,7 @@ class EnvParams:
     target_lost_reward: float = -100.0
     crash_reward: float = -10.0
     threat_coef: float = 20.0
+    approach_coef: float = 1.0
 
     @property
     def observation_dim(self) -> int:
@@ -176,7 +179,8 @@ def validate_params(params: EnvParams) -> EnvParams:
                  "kill_distance_scale", "kill_prob_coef", "uav_speed_min"):
         _require(v[name] > 0, params, name, "a finite number > 0")
     for name in ("accel_tangential_max", "accel_normal_max", "uav_spawn_half_height",
-                 "uav_spawn_gap_min", "detection_noise_ratio", "threat_coef"):
+                 "uav_spawn_gap_min", "detection_noise_ratio", "threat_coef",
+                 "approach_coef"):
         _require(v[name] >= 0, params, name, "a finite number >= 0")
     _require(v["uav_speed_min"] <= v["uav_speed_max"], params, "uav_speed_min",
              f"<= uav_speed_max={params.uav_speed_max}")

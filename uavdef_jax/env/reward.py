@@ -39,12 +39,16 @@ def shaping_reward(
     enemy_target_distance_after: jax.Array,
     params: EnvParams,
 ) -> jax.Array:
-    """Dense reward [N]: `(d - d') + v cos(beta) - threat_coef / d_ct` (eq. 19-20)."""
+    """Dense reward [N]: `approach_coef ((d - d') + v cos(beta)) - threat_coef / d_ct` (eq. 19-20).
+
+    MODEL.md has approach_coef = 1; smaller values weaken the pull towards
+    flying straight at the enemy (an option for tuned configs).
+    """
     line_of_sight = enemy_before - uav_pos_before
     closing = norm(line_of_sight) - enemy_distance_after
     approach_speed = dot(uav_vel_before, unit(line_of_sight))
     threat = params.threat_coef / jnp.maximum(enemy_target_distance_after, params.hit_radius)
-    return closing + approach_speed - threat
+    return params.approach_coef * (closing + approach_speed) - threat
 
 
 def uav_rewards(

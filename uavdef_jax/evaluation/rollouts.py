@@ -37,12 +37,17 @@ class Trajectory(NamedTuple):
     field_size: float
 
 
-@partial(jax.jit, static_argnames=("env", "policy", "num_episodes"))
-def _first_episodes(env, policy, params, key, num_episodes):
+def play_first_episodes(env: UAVDefenseEnv, act, params: EnvParams, key: jax.Array,
+                        num_episodes: int) -> tuple[jax.Array, ...]:
+    """Traceable core of `run_episodes`: (outcome, guidance, length, crashes), each [E].
+
+    `act(key, obs [E, N, D]) -> action [E, N, 2]` acts on all episodes at once;
+    it may close over traced values (e.g. network parameters inside a jitted
+    training program).
+    """
     reset_keys = jax.random.split(key, num_episodes + 1)
     obs, state = jax.vmap(env.reset, (0, None))(reset_keys[1:], params)
     zeros = jnp.zeros(num_episodes, jnp.int32)
-    act = jax.vmap(policy, (0, 0, None))
     step = jax.vmap(env.step, (0, 0, 0, None))
 
     def not_all_done(carry):
@@ -51,7 +56,7 @@ def _first_episodes(env, policy, params, key, num_episodes):
     def body(carry):
         obs, state, key, done, outcome, guidance, length, crashes = carry
         key, act_key, step_key = jax.random.split(key, 3)
-        action = act(jax.random.split(act_key, num_episodes), obs, params)
+        action = act(act_key, obs)
         obs, state, _, terminated, truncated, info = step(
             jax.random.split(step_key, num_episodes), state, action, params
         )
@@ -64,6 +69,14 @@ def _first_episodes(env, policy, params, key, num_episodes):
 
     init = (obs, state, reset_keys[0], zeros.astype(bool), zeros, zeros, zeros, zeros)
     return jax.lax.while_loop(not_all_done, body, init)[4:]
+
+
+@partial(jax.jit, static_argnames=("env", "policy", "num_episodes"))
+def _first_episodes(env, policy, params, key, num_episodes):
+    def act(act_key, obs):
+        return jax.vmap(policy, (0, 0, None))(jax.random.split(act_key, num_episodes), obs, params)
+
+    return play_first_episodes(env, act, params, key, num_episodes)
 
 
 def run_episodes(

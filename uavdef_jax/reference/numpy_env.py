@@ -27,7 +27,8 @@ _FLOAT_PARAMS = ("field_size", "dt", "uav_spawn_gap_min", "uav_spawn_gap_max",
                  "uav_speed_max", "accel_tangential_max", "accel_normal_max", "enemy_speed",
                  "collision_course_prob", "hit_radius", "detection_noise_ratio",
                  "attack_radius", "kill_prob_max", "kill_prob_coef", "kill_distance_scale",
-                 "kill_reward", "target_lost_reward", "crash_reward", "threat_coef")
+                 "kill_reward", "target_lost_reward", "crash_reward", "threat_coef",
+                 "approach_coef")
 _INT_STATE_FIELDS = ("uav_cooldown", "guidance", "step_count", "episode_index")
 
 
@@ -393,7 +394,8 @@ class NumpyReferenceEnv:
 
         to_enemy0 = enemy0[:, None] - pos0
         threat = p.threat_coef / np.maximum(_norm(enemy1 - target1), p.hit_radius)
-        shaping = (_norm(to_enemy0) - d1) + _dot(vel0, _unit(to_enemy0)) - threat[:, None]
+        approach = (_norm(to_enemy0) - d1) + _dot(vel0, _unit(to_enemy0))
+        shaping = p.approach_coef * approach - threat[:, None]
         reward = _rewards(outcome, crashed, kills, shaping, p)
 
         post = RefState(

@@ -1,0 +1,256 @@
+"""`python -m uavdef_jax.evaluate` on one tiny real training run, and `uavdef_jax.viz.curves`."""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+from matplotlib.figure import Figure
+
+from uavdef_jax import evaluate
+from uavdef_jax.config import load_config, save_config
+from uavdef_jax.training.checkpoint import CheckpointError
+from uavdef_jax.training.runner import run_training
+from uavdef_jax.viz import curves
+
+PAPER = Path(__file__).parents[1] / "configs" / "paper.yaml"
+TINY = ["train.num_envs=8", "train.total_env_steps=800", "train.warmup_env_steps=200",
+        "train.iterations_per_chunk=50", "train.checkpoint_every_chunks=1",
+        "replay.capacity=4096", "replay.batch_size=32"]
+EPISODES = 32
+BASELINES = {"random", "pursuit", "intercept"}
+
+
+@pytest.fixture(scope="module")
+def run_dir(tmp_path_factory):
+    """A finished 2-chunk run (checkpoints 1 and 2) of the paper config, 5 UAVs."""
+    path = tmp_path_factory.mktemp("evaluate") / "run"
+    run_training(load_config(PAPER, TINY), path, progress=False)
+    return path
+
+
+@pytest.fixture(scope="module")
+def result(run_dir):
+    return evaluate.evaluate_run(run_dir, episodes=EPISODES, seed=3)
+
+
+def copy_run(run_dir: Path, tmp_path: Path, with_eval: bool = False) -> Path:
+    """A copy of the run, as training left it unless `with_eval` (then with eval outputs)."""
+    ignore = None if with_eval else shutil.ignore_patterns("eval*.json", "figures")
+    return Path(shutil.copytree(run_dir, tmp_path / "copy", ignore=ignore))
+
+
+def check_summary(summary: dict, episodes: int) -> None:
+    assert summary["episodes"] == episodes
+    rate, (low, high) = summary["success_rate"], summary["success_ci95"]
+    assert 0.0 <= low <= rate <= high <= 1.0
+    assert sum(summary["outcomes"].values()) == episodes
+    assert summary["outcomes"]["enemy_destroyed"] == round(rate * episodes)
+    assert 0 < summary["mean_episode_length"] <= 400
+    per_law = summary["per_guidance"].values()
+    assert sum(s["episodes"] for s in per_law) == episodes
+    for law in per_law:
+        assert sum(law["outcomes"].values()) == law["episodes"]
+
+
+def test_eval_json_holds_learned_and_baselines_on_the_same_episodes(result, run_dir):
+    written = json.loads((run_dir / "eval.json").read_text())
+    assert written == json.loads(json.dumps(result))
+    assert json.loads((run_dir / "eval_5uav.json").read_text()) == written
+    assert written["num_uavs"] == written["train_num_uavs"] == 5
+    assert (written["episodes"], written["seed"]) == (EPISODES, 3)
+    assert written["checkpoint"] == str(run_dir / "checkpoints" / "2")
+    assert written["checkpoint_chunks"] == 2
+    check_summary(written["learned"], EPISODES)
+    assert set(written["baselines"]) == set(written["comparison"]) == BASELINES
+    laws = {name: s["episodes"] for name, s in written["learned"]["per_guidance"].items()}
+    for name, summary in written["baselines"].items():
+        check_summary(summary, EPISODES)
+        # The same reset keys: every policy meets the same guidance law in each episode.
+        assert {law: s["episodes"] for law, s in summary["per_guidance"].items()} == laws
+        assert written["comparison"][name] in evaluate.VERDICTS
+    assert written["baselines"]["intercept"]["success_rate"] > 0.8
+    assert written["notes"] == []
+
+
+def test_figures_are_written(result, run_dir):
+    names = ["trajectory_5uav.png", "training_curves.png", "parameter_stats.png"]
+    for name in names:
+        path = run_dir / "figures" / name
+        assert str(path) in result["files"]
+        assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and path.stat().st_size > 10_000
+
+
+def test_cli_evaluates_another_swarm_size_from_a_given_checkpoint(result, run_dir, tmp_path,
+                                                                  capsys):
+    run = copy_run(run_dir, tmp_path, with_eval=True)
+    checkpoint = run / "checkpoints" / "1"
+    code = evaluate.main(["--run-dir", str(run), "--num-uavs", "2", "--episodes", "16",
+                          "--checkpoint", str(checkpoint), "--no-figures", "--baselines"])
+    assert code == 0
+    printed = capsys.readouterr().out
+    assert "evaluated with 2 UAVs" in printed and "95% CI" in printed and "no baselines" in printed
+    written = json.loads((run / "eval_2uav.json").read_text())
+    assert json.loads((run / "eval.json").read_text()) == written
+    assert (written["num_uavs"], written["train_num_uavs"], written["episodes"]) == (2, 5, 16)
+    assert written["checkpoint"] == str(checkpoint) and written["checkpoint_chunks"] == 1
+    assert written["baselines"] == written["comparison"] == {}
+    check_summary(written["learned"], 16)
+    assert json.loads((run / "eval_5uav.json").read_text())["num_uavs"] == 5
+    assert not (run / "figures" / "trajectory_2uav.png").exists()
+
+
+def test_cli_evaluates_the_best_policy(run_dir, tmp_path, capsys):
+    run = copy_run(run_dir, tmp_path)
+    code = evaluate.main(["--run-dir", str(run), "--episodes", "8", "--checkpoint", "best",
+                          "--no-figures", "--baselines"])
+    assert code == 0, capsys.readouterr().err
+    written = json.loads((run / "eval.json").read_text())
+    assert "best_policy" in written["checkpoint"]
+    check_summary(written["learned"], 8)
+
+
+def _remove_best_policy(run: Path) -> None:
+    shutil.rmtree(run / "best_policy")
+
+
+def _remove_checkpoints(run: Path) -> None:
+    shutil.rmtree(run / "checkpoints")
+
+
+def _remove_policy_item(run: Path) -> None:
+    shutil.rmtree(run / "checkpoints" / "2" / "policy")
+
+
+def _remove_config(run: Path) -> None:
+    (run / "config.yaml").unlink()
+
+
+def _narrow_actor(run: Path) -> None:
+    save_config(load_config(run / "config.yaml", ["agent.actor_hidden=[8, 8]"]),
+                run / "config.yaml")
+
+
+@pytest.mark.parametrize(("damage", "extra", "message"), [
+    (_remove_config, [], "config.yaml missing"),
+    (_remove_checkpoints, [], "no complete checkpoint"),
+    (_remove_policy_item, [], "missing item(s) ['policy']"),
+    (_narrow_actor, [], "shape"),
+    (None, ["--checkpoint", "nowhere"], "'nowhere' does not exist"),
+    (_remove_best_policy, ["--checkpoint", "best"], "holds no best policy"),
+    (None, ["--num-uavs", "65"], "num_uavs=65"),
+])
+def test_cli_reports_bad_runs_and_checkpoints(run_dir, tmp_path, capsys, damage, extra,
+                                              message):
+    run = copy_run(run_dir, tmp_path)
+    if damage is not None:
+        damage(run)
+    assert evaluate.main(["--run-dir", str(run), "--episodes", "4", *extra]) == 2
+    assert message in capsys.readouterr().err
+    assert not (run / "eval.json").exists()
+
+
+def test_cli_reports_a_missing_run_dir(tmp_path, capsys):
+    assert evaluate.main(["--run-dir", str(tmp_path / "absent")]) == 2
+    assert "absent" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(("argv", "flag"), [(["--episodes", "0"], "--episodes"),
+                                            (["--num-uavs", "0"], "--num-uavs"),
+                                            (["--baselines", "nope"], "--baselines")])
+def test_cli_rejects_bad_arguments(tmp_path, capsys, argv, flag):
+    with pytest.raises(SystemExit) as exit_info:
+        evaluate.main(["--run-dir", str(tmp_path), *argv])
+    assert exit_info.value.code == 2
+    assert flag in capsys.readouterr().err
+
+
+def test_library_rejects_bad_values(run_dir):
+    with pytest.raises(ValueError, match="episodes=0"):
+        evaluate.evaluate_run(run_dir, episodes=0)
+    with pytest.raises(ValueError, match="unknown policy 'nope'"):
+        evaluate.evaluate_run(run_dir, baselines=["nope"])
+    with pytest.raises(CheckpointError, match="does not exist"):
+        evaluate.evaluate_run(run_dir, checkpoint=run_dir / "checkpoints" / "7")
+
+
+def test_comparison_verdicts_and_wording():
+    def summary(rate, low, high):
+        return {"success_rate": rate, "success_ci95": [low, high]}
+
+    learned, weak, strong = summary(0.9, 0.85, 0.94), summary(0.5, 0.4, 0.6), summary(
+        0.99, 0.96, 1.0)
+    assert evaluate.compare(learned, weak) == "better"
+    assert evaluate.compare(learned, strong) == "worse"
+    assert evaluate.compare(learned, summary(0.92, 0.9, 0.95)) == "overlapping"
+    result = {"learned": learned, "episodes": 100,
+              "baselines": {"random": weak, "intercept": strong},
+              "comparison": {"random": "better", "intercept": "worse"}}
+    head, verdicts = evaluate.format_comparison(result).splitlines()
+    assert head == "learned 90.0% [85.0, 94.0] vs intercept 99.0%, random 50.0%"
+    assert verdicts.startswith("the learned policy is worse than intercept; beats random (")
+    result["comparison"]["random"] = "worse"
+    verdicts = evaluate.format_comparison(result).splitlines()[1]
+    assert verdicts.startswith("the learned policy is worse than intercept and random (")
+
+
+def write_synthetic_metrics(path: Path) -> None:
+    """Three chunks; no episode ended in the first; layers Dense_0, Dense_2, Dense_10."""
+    layers = ("Dense_10", "Dense_0", "Dense_2")
+    params = [f"params/{net}/{layer}/{kind}/{stat}"
+              for net in ("actor", "critic", "target_actor", "target_critic")
+              for layer in layers for kind in ("bias", "kernel") for stat in ("mean", "var")]
+    columns = ["env_steps", "episodes", "wall_time_s", "return_mean", "success_rate", *params]
+    with path.open("w", newline="") as file:
+        writer = csv.writer(file)
+        writer.writerow(columns)
+        for chunk in range(3):
+            values = [400 * (chunk + 1), 10 * chunk, 1.5 * (chunk + 1),
+                      "" if chunk == 0 else 20.0 * chunk, "" if chunk == 0 else 0.25 * chunk]
+            writer.writerow(values + [0.01 * chunk + i * 1e-4 for i in range(len(params))])
+
+
+def test_curves_from_a_synthetic_metrics_file(tmp_path):
+    path = tmp_path / "metrics.csv"
+    write_synthetic_metrics(path)
+    metrics = curves.load_metrics(path)
+    assert metrics["env_steps"].tolist() == [400.0, 800.0, 1200.0]
+    assert math.isnan(metrics["success_rate"][0]) and metrics["success_rate"][2] == 0.5
+
+    index = curves.parameter_columns(metrics)
+    assert list(index) == ["actor", "critic"]
+    assert list(index["actor"]) == ["Dense_0", "Dense_2", "Dense_10"]
+    assert index["critic"]["Dense_2"][("target", "kernel", "var")] == (
+        "params/target_critic/Dense_2/kernel/var")
+    assert len(index["actor"]["Dense_0"]) == 8
+
+    fig = curves.plot_training_curves(metrics)
+    assert isinstance(fig, Figure) and len(fig.axes) == 4
+    assert {ax.get_xlabel() for ax in fig.axes} == {"episodes", "wall-clock training time (s)"}
+    line = fig.axes[1].get_lines()[0]
+    assert np.allclose(line.get_xdata(), [0, 10, 20], equal_nan=True)
+
+    fig = curves.plot_parameter_stats(metrics)
+    visible = [ax for ax in fig.axes if ax.axison]
+    assert len(visible) == 3 * 4  # 3 layers x (actor, critic) x (mean, var)
+    assert visible[0].get_title() == "actor Dense_0 mean" and len(visible[0].get_lines()) == 4
+    saved = curves.save_figure(fig, tmp_path / "new" / "stats.png")
+    assert saved.read_bytes()[:4] == b"\x89PNG"
+
+
+def test_curves_report_unusable_metrics(tmp_path):
+    with pytest.raises(FileNotFoundError, match="does not exist"):
+        curves.load_metrics(tmp_path / "absent.csv")
+    (tmp_path / "empty.csv").write_text("episodes,success_rate\n")
+    with pytest.raises(ValueError, match="no rows"):
+        curves.load_metrics(tmp_path / "empty.csv")
+    metrics = {"episodes": np.arange(3.0), "env_steps": np.arange(3.0)}
+    with pytest.raises(ValueError, match="wall_time_s"):
+        curves.plot_training_curves(metrics)
+    with pytest.raises(ValueError, match="params/"):
+        curves.plot_parameter_stats(metrics)

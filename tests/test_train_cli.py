@@ -1,0 +1,175 @@
+"""`train.py`: run dirs, checkpoints, resume after a hard kill, and bad input."""
+
+from __future__ import annotations
+
+import csv
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+import train
+from uavdef_jax.training.checkpoint import read_meta, resolve_checkpoint
+from uavdef_jax.training.metrics import TIMING_COLUMNS
+
+ROOT = Path(__file__).resolve().parents[1]
+TINY = [
+    "--config", str(ROOT / "configs" / "paper.yaml"), "--num-envs", "8", "--no-progress",
+    "--set", "agent.actor_hidden=[32, 32]", "--set", "agent.critic_hidden=[32, 32]",
+    "--set", "replay.capacity=8192", "--set", "replay.batch_size=32",
+    "--set", "train.warmup_env_steps=160",
+]
+
+
+def _tiny(run_dir, chunks=4, iterations_per_chunk=25, every=2):
+    return TINY + [
+        "--run-dir", str(run_dir), "--total-env-steps", str(8 * chunks * iterations_per_chunk),
+        "--set", f"train.iterations_per_chunk={iterations_per_chunk}",
+        "--set", f"train.checkpoint_every_chunks={every}",
+    ]
+
+
+def _rows(run_dir):
+    with (run_dir / "metrics.csv").open(newline="") as file:
+        return list(csv.DictReader(file))
+
+
+def _learning_columns(rows):
+    return [{k: v for k, v in row.items() if k not in TIMING_COLUMNS} for row in rows]
+
+
+@pytest.fixture(scope="module")
+def finished_run(tmp_path_factory):
+    run_dir = tmp_path_factory.mktemp("runs") / "tiny"
+    assert train.main(_tiny(run_dir)) == 0
+    return run_dir
+
+
+def test_a_run_writes_config_metrics_and_checkpoints(finished_run, capsys):
+    rows = _rows(finished_run)
+    assert len(rows) == 4 and [int(r["chunk"]) for r in rows] == [1, 2, 3, 4]
+    for column in ("env_steps", "episodes", "return_mean", "success_rate",
+                   "pure_pursuit/enemy_destroyed", "collision_course/target_destroyed",
+                   "episode_length_mean", "critic_loss", "actor_loss", "q_mean", "noise_sigma",
+                   "params/actor/Dense_0/kernel/mean", "params/target_critic/Dense_2/bias/var"):
+        assert column in rows[0], column
+    assert int(rows[-1]["env_steps"]) == 800 and int(rows[-1]["updates"]) > 0
+    assert (finished_run / "config.yaml").exists()
+    assert sorted(p.name for p in (finished_run / "checkpoints").iterdir()) == ["2", "4"]
+
+
+def test_greedy_success_is_logged_and_the_best_policy_kept(finished_run):
+    greedy = [float(row["greedy_success_rate"]) for row in _rows(finished_run)]
+    assert all(0.0 <= g <= 1.0 for g in greedy)
+    best = resolve_checkpoint(finished_run, "best")
+    meta = read_meta(best)
+    assert meta["greedy_success_rate"] == pytest.approx(max(greedy))
+    assert greedy.index(max(greedy)) + 1 == meta["chunks"] == int(best.name)
+
+
+def test_uniform_replay_runs_checkpoint_and_resume(tmp_path):
+    run_dir = tmp_path / "uniform"
+    args = _tiny(run_dir, chunks=2, every=1) + ["--set", "replay.kind=uniform",
+                                                "--set", "replay.staging=false"]
+    assert train.main(args) == 0
+    assert sorted(p.name for p in (run_dir / "checkpoints").iterdir()) == ["1", "2"]
+    assert train.main(args + ["--resume"]) == 0
+
+
+def test_resuming_a_finished_run_changes_nothing(finished_run, capsys):
+    before = (finished_run / "metrics.csv").read_text()
+    assert train.main(_tiny(finished_run) + ["--resume"]) == 0
+    assert (finished_run / "metrics.csv").read_text() == before
+
+
+def test_same_seed_same_metrics_and_other_seed_differs(finished_run, tmp_path):
+    assert train.main(_tiny(tmp_path / "again")) == 0
+    assert train.main(_tiny(tmp_path / "seed1") + ["--seed", "1"]) == 0
+    reference = _learning_columns(_rows(finished_run))
+    assert _learning_columns(_rows(tmp_path / "again")) == reference
+    assert _learning_columns(_rows(tmp_path / "seed1")) != reference
+
+
+def _commited(run_dir, step):
+    return (run_dir / "checkpoints" / str(step) / "commit_success.txt").exists() or (
+        (run_dir / "checkpoints" / str(step) / "_CHECKPOINT_METADATA").exists()
+        and not any((run_dir / "checkpoints").glob(f"{step}.orbax-checkpoint-tmp*")))
+
+
+def test_resume_after_a_hard_kill_reproduces_the_uninterrupted_metrics(tmp_path):
+    args = dict(chunks=6, iterations_per_chunk=150, every=2)
+    uninterrupted, killed = tmp_path / "whole", tmp_path / "killed"
+    assert train.main(_tiny(uninterrupted, **args)) == 0
+    process = subprocess.Popen([sys.executable, str(ROOT / "train.py"), *_tiny(killed, **args)],
+                               cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.monotonic() + 300
+    while not _commited(killed, 2) and process.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.01)
+    process.send_signal(signal.SIGKILL)
+    process.wait()
+    assert process.returncode == -signal.SIGKILL, "the run ended before it could be killed"
+    rows_at_kill = len(_rows(killed))
+    assert 2 <= rows_at_kill < 6
+    assert train.main(_tiny(killed, **args) + ["--resume"]) == 0
+    assert _learning_columns(_rows(killed)) == _learning_columns(_rows(uninterrupted))
+
+
+def test_an_existing_run_is_never_overwritten(finished_run, capsys):
+    before = (finished_run / "metrics.csv").read_text()
+    assert train.main(_tiny(finished_run)) == 2
+    assert "already holds a run" in capsys.readouterr().err
+    assert (finished_run / "metrics.csv").read_text() == before
+
+
+def test_resume_needs_a_run_and_the_same_config(finished_run, tmp_path, capsys):
+    assert train.main(_tiny(tmp_path / "nothing") + ["--resume"]) == 2
+    assert "holds no run" in capsys.readouterr().err
+    assert train.main(_tiny(finished_run) + ["--resume", "--set", "agent.gamma=0.5"]) == 2
+    assert "config differs" in capsys.readouterr().err
+
+
+def test_partial_or_missing_checkpoints_give_clear_errors(finished_run, tmp_path, capsys):
+    run_dir = tmp_path / "partial"
+    shutil.copytree(finished_run, run_dir)
+    shutil.rmtree(run_dir / "checkpoints" / "4" / "state")
+    assert train.main(_tiny(run_dir) + ["--resume"]) == 2
+    err = capsys.readouterr().err
+    assert "partial" in err and "state" in err
+    shutil.rmtree(run_dir / "checkpoints")
+    assert train.main(_tiny(run_dir) + ["--resume"]) == 2
+    assert "no complete checkpoint" in capsys.readouterr().err
+    assert (run_dir / "metrics.csv").exists()
+
+
+def test_corrupt_checkpoint_data_gives_a_clear_error(finished_run, tmp_path, capsys):
+    run_dir = tmp_path / "corrupt"
+    shutil.copytree(finished_run, run_dir)
+    for path in (run_dir / "checkpoints" / "4" / "state").rglob("*"):
+        if path.is_file() and path.stat().st_size > 0:
+            path.write_bytes(b"garbage")
+    assert train.main(_tiny(run_dir) + ["--resume"]) == 2
+    assert "checkpoint" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(("extra", "named"), [
+    (["--set", "agent.gama=0.9"], "agent.gama"),
+    (["--set", "replay.batch_size=0"], "replay.batch_size"),
+    (["--num-envs", "0"], "train.num_envs"),
+    (["--set", "env.params.attack_radius=9"], "attack_radius"),
+    (["--config", "no/such/file.yaml"], "cannot read"),
+])
+def test_bad_config_input_is_named(tmp_path, capsys, extra, named):
+    assert train.main(_tiny(tmp_path / "bad") + extra) == 2
+    assert named in capsys.readouterr().err
+    assert not (tmp_path / "bad").exists()
+
+
+def test_help_runs_without_jax_errors():
+    result = subprocess.run([sys.executable, str(ROOT / "train.py"), "--help"], cwd=ROOT,
+                            capture_output=True, text=True, env={**os.environ}, check=True)
+    assert "--resume" in result.stdout and "--set" in result.stdout

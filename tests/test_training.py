@@ -1,0 +1,164 @@
+"""The fused training program: compiles once, is reproducible, and learns."""
+
+from __future__ import annotations
+
+import chex
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from uavdef_jax.agents import DDPG, Transition, make_ddpg
+from uavdef_jax.config import AgentConfig, config_from_dict
+from uavdef_jax.replay import make_uniform_replay
+from uavdef_jax.training.program import make_train, make_trainer
+
+SCALE = (2.0, 1.0)
+
+TINY = {
+    "agent": {"actor_hidden": [32, 32], "critic_hidden": [32, 32]},
+    "replay": {"capacity": 4096, "batch_size": 32, "staging": True, "staging_keep_fraction": 0.5},
+    "train": {"num_envs": 8, "total_env_steps": 8 * 120, "warmup_env_steps": 8 * 10,
+              "steps_per_iteration": 2, "updates_per_iteration": 2},
+}
+
+
+def _config(**sections):
+    raw = {name: {**TINY.get(name, {}), **sections.get(name, {})} for name in
+           set(TINY) | set(sections)}
+    return config_from_dict(raw)
+
+
+@pytest.fixture(scope="module")
+def tiny_train():
+    config = _config()
+    return config, jax.jit(make_train(config))
+
+
+def _leaves_equal(a, b):
+    return all(np.array_equal(x, y) for x, y in
+               zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True))
+
+
+def test_same_seed_identical_and_different_seeds_differ(tiny_train):
+    config, train = tiny_train
+    state_a, metrics_a = train(jax.random.key(0))
+    state_b, metrics_b = train(jax.random.key(0))
+    state_c, metrics_c = train(jax.random.key(1))
+    assert _leaves_equal(metrics_a, metrics_b)
+    assert _leaves_equal(state_a.agent.actor_params, state_b.agent.actor_params)
+    assert int(np.sum(metrics_a.episodes)) > 0
+    assert not np.array_equal(metrics_a.critic_loss_sum, metrics_c.critic_loss_sum)
+    assert not _leaves_equal(state_a.agent.actor_params, state_c.agent.actor_params)
+
+
+def test_counters_follow_the_config(tiny_train):
+    config, train = tiny_train
+    state, metrics = train(jax.random.key(0))
+    iterations = config.num_iterations  # 120 env steps per slot / 2 per iteration
+    assert iterations == 60 and config.warmup_iterations == 5
+    assert int(state.iteration) == iterations
+    assert np.array_equal(np.asarray(metrics.updates),
+                          [0] * 5 + [2] * 55)
+    assert int(state.agent.update_count) == 110
+    kept_per_iteration = 8 * 2 * 5 // 2  # staging keeps half of num_envs * steps * num_uavs
+    assert int(state.replay.size) == iterations * kept_per_iteration
+    assert int(np.sum(metrics.env_steps)) == config.train.total_env_steps
+    outcomes = np.asarray(metrics.outcomes).sum(axis=(0, 1))
+    assert outcomes[0] == 0 and outcomes.sum() == int(np.sum(metrics.episodes))
+    assert np.all(np.isfinite(np.asarray(metrics.critic_loss_sum)))
+
+
+def test_vmap_over_seeds_matches_single_seed_runs(tiny_train):
+    config, train = tiny_train
+    keys = jax.random.split(jax.random.key(3), 2)
+    _, batched = jax.jit(jax.vmap(make_train(config)))(keys)
+    _, single = train(keys[1])
+    np.testing.assert_allclose(np.asarray(batched.return_sum[1]), np.asarray(single.return_sum),
+                               rtol=1e-4, atol=1e-3)
+    assert np.array_equal(np.asarray(batched.episodes[1]), np.asarray(single.episodes))
+
+
+def test_training_chunk_compiles_once():
+    trainer = make_trainer(_config(replay={"staging": False, "kind": "uniform"}))
+
+    @chex.assert_max_traces(n=1)
+    def chunk(state):
+        return trainer.run_iterations(state, 3)
+
+    run = jax.jit(chunk, donate_argnums=0)
+    state = trainer.init(jax.random.key(0))
+    for _ in range(3):
+        state, _ = run(state)
+    assert int(state.iteration) == 9
+
+
+def _bandit_batch(key, size):
+    """A contextual bandit: Q(s, a) = r = -|a - a*(s)|^2 in normalised units, no bootstrap."""
+    obs_key, action_key = jax.random.split(key)
+    obs = jax.random.normal(obs_key, (size, 34))
+    action = jax.random.uniform(action_key, (size, 2), minval=-1, maxval=1) * jnp.array(SCALE)
+    return Transition(obs=obs, action=action, reward=_bandit_reward(obs, action),
+                      next_obs=obs, terminated=jnp.ones(size))
+
+
+def _best_action(obs):
+    return jnp.tanh(obs[:, :2]) * jnp.array(SCALE)
+
+
+def _bandit_reward(obs, action):
+    return -jnp.sum(jnp.square((action - _best_action(obs)) / jnp.array(SCALE)), axis=-1)
+
+
+def _bandit_policy_error(actor_loss=None, critic_lr=1e-3, updates=600):
+    """Mean |mu(s) - a*(s)| (normalised) after DDPG updates from a replay buffer."""
+    config = AgentConfig(actor_hidden=(64, 64), critic_hidden=(64, 64), critic_output="linear",
+                         optimizer="adam", actor_lr=1e-3, critic_lr=critic_lr)
+    agent = make_ddpg(config, SCALE)
+    if actor_loss is not None:
+        agent = type("PatchedDDPG", (type(agent),), {"actor_loss": actor_loss})(
+            **{name: getattr(agent, name) for name in agent.__dataclass_fields__})
+    replay = make_uniform_replay(capacity=4096, add_batch_size=4096, sample_batch_size=128)
+    data = _bandit_batch(jax.random.key(0), 4096)
+    buffer = replay.add(replay.init(jax.tree.map(lambda x: x[0], data)), data)
+
+    @jax.jit
+    def train(state, key):
+        def one_update(state, key):
+            sample = replay.sample(buffer, key, 1.0)
+            return agent.update(state, sample.experience, sample.weights)[0], None
+
+        return jax.lax.scan(one_update, state, jax.random.split(key, updates))[0]
+
+    state = train(agent.init(jax.random.key(1), 34), jax.random.key(2))
+    held_out = jax.random.normal(jax.random.key(3), (1024, 34))
+    error = (agent.act(state.actor_params, held_out) - _best_action(held_out)) / jnp.array(SCALE)
+    return float(jnp.mean(jnp.abs(error)))
+
+
+def test_tiny_budget_learning_fails_with_a_broken_gradient():
+    """DDPG from replay learns a bandit; a flipped actor gradient or a frozen critic does not."""
+    untrained_error = 0.5  # measured 0.56: mu(s) starts near 0 and |tanh(x)| averages ~0.6
+    learned = _bandit_policy_error()
+    assert learned < 0.5 * untrained_error, learned
+
+    def wrong_way(self, actor_params, critic_params, obs):
+        return -DDPG.actor_loss(self, actor_params, critic_params, obs)
+
+    assert _bandit_policy_error(actor_loss=wrong_way) > untrained_error
+    assert _bandit_policy_error(critic_lr=0.0) > 2 * learned
+
+
+def test_collected_transitions_chain_and_end_at_the_pre_reset_observation():
+    config = _config(train={"steps_per_iteration": 80, "total_env_steps": 8 * 160})
+    trainer = make_trainer(config)
+    state = trainer.init(jax.random.key(4))
+    _, transitions, (episodes, *_) = jax.jit(trainer.collect)(state, jax.random.key(5))
+    obs, next_obs = np.asarray(transitions.obs), np.asarray(transitions.next_obs)
+    assert obs.shape == (80, 8, 5, 34) and transitions.action.shape == (80, 8, 5, 2)
+    chained = np.all(next_obs[:-1] == obs[1:], axis=(2, 3))  # [T - 1, E]
+    ended = np.asarray(transitions.terminated)[:-1, :, 0] > 0
+    assert int(episodes) > 0 and ended.any()
+    assert np.all(chained[~ended]) and not np.any(chained[ended])
+    bound = np.array(SCALE)
+    assert np.all(np.abs(np.asarray(transitions.action)) <= bound)

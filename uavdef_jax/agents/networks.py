@@ -1,0 +1,64 @@
+"""The paper's actor and critic (MODEL.md), shared by every UAV.
+
+Both act on the last axis, so any leading batch shape works:
+`[num_envs, num_uavs, 34]` observations give `[num_envs, num_uavs, 2]` actions.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import flax.linen as nn
+import jax.numpy as jnp
+
+# Uniform init of the output layers, as in DDPG: actions start near zero, Q near zero.
+FINAL_LAYER_INIT_SCALE = 3e-3
+
+
+def _symmetric_uniform(scale: float):
+    """Initializer drawing uniformly from [-scale, scale]."""
+
+    def init(key, shape, dtype=jnp.float32):
+        return nn.initializers.uniform(2 * scale)(key, shape, dtype) - scale
+
+    return init
+
+
+class Actor(nn.Module):
+    """Observation [..., obs_dim] -> action [..., 2] in physical units.
+
+    ReLU hidden layers, tanh output scaled to the action bounds
+    (a_par in [-action_scale[0], +], a_perp in [-action_scale[1], +]).
+    """
+
+    hidden: Sequence[int]
+    action_scale: Sequence[float]
+
+    @nn.compact
+    def __call__(self, obs: jnp.ndarray) -> jnp.ndarray:
+        x = obs
+        for width in self.hidden:
+            x = nn.relu(nn.Dense(width)(x))
+        x = nn.Dense(len(self.action_scale), kernel_init=_symmetric_uniform(
+            FINAL_LAYER_INIT_SCALE))(x)
+        return jnp.tanh(x) * jnp.asarray(self.action_scale, jnp.float32)
+
+
+class Critic(nn.Module):
+    """(observation [..., obs_dim], normalised action [..., 2]) -> Q [...].
+
+    The action enters the first layer with the observation (36 inputs), scaled
+    to [-1, 1] by the action bounds. `output` is ``tanh`` (the paper's, Q in
+    [-1, 1]) or ``linear``.
+    """
+
+    hidden: Sequence[int]
+    output: str = "tanh"
+
+    @nn.compact
+    def __call__(self, obs: jnp.ndarray, action: jnp.ndarray) -> jnp.ndarray:
+        x = jnp.concatenate([obs, action], axis=-1)
+        for width in self.hidden:
+            x = nn.relu(nn.Dense(width)(x))
+        q = nn.Dense(1, kernel_init=_symmetric_uniform(FINAL_LAYER_INIT_SCALE))(x)[..., 0]
+        return jnp.tanh(q) if self.output == "tanh" else q

@@ -1,0 +1,378 @@
+"""Training configuration: frozen, typed dataclasses loaded from YAML.
+
+A config file has four sections, each a dataclass below: `env`, `agent`,
+`replay` and `train`. Every key is checked: an unknown key, a wrong type or an
+out-of-range value raises `ConfigError` naming it (``agent.gamma``). Overrides
+use dotted paths, ``--set agent.gamma=0.95``; values are parsed as YAML.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import typing
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any, Literal
+
+import yaml
+from flax.core import FrozenDict
+
+from uavdef_jax.env.environment import make_params
+from uavdef_jax.env.params import EnvParams
+
+
+class ConfigError(ValueError):
+    """A config file, key or value is invalid; the message names it."""
+
+
+@dataclasses.dataclass(frozen=True)
+class EnvConfig:
+    """The simulator: swarm size and any `EnvParams` overrides (MODEL.md defaults)."""
+
+    num_uavs: int = 5
+    params: Mapping[str, Any] = dataclasses.field(default_factory=FrozenDict)
+
+    def make_params(self, num_uavs: int | None = None) -> EnvParams:
+        """Validated `EnvParams` (optionally for another swarm size, as in evaluation)."""
+        return make_params(self.num_uavs if num_uavs is None else num_uavs, **dict(self.params))
+
+
+@dataclasses.dataclass(frozen=True)
+class AgentConfig:
+    """DDPG with one actor and one critic shared by all UAVs (MODEL.md).
+
+    actor_hidden / critic_hidden: hidden layer widths (ReLU).
+    critic_output: ``tanh`` (the paper's bounded Q) or ``linear``.
+    optimizer: ``rmsprop`` (the paper's), ``adam`` or ``sgd``; lr per network.
+    gamma: discount per 0.1 s cycle.
+    target_sliding_factor: k in theta_T <- k theta_T + (1 - k) theta_E.
+    target_update_period: gradient updates between two target updates.
+    noise_sigma_init / noise_decay / noise_sigma_min: exploration noise std in
+        action units, sigma = max(init * decay^episode, min), where `episode`
+        counts the episodes of that env slot.
+    reward_scale: rewards are multiplied by this in the TD target.
+    max_grad_norm: global gradient-norm clip (0 disables it).
+    lr_final_fraction: both learning rates decay linearly over the run's
+        updates to this fraction of their initial value (1: constant).
+    """
+
+    actor_hidden: tuple[int, ...] = (100, 100, 300, 100, 10)
+    critic_hidden: tuple[int, ...] = (100, 300, 100, 10)
+    critic_output: Literal["tanh", "linear"] = "tanh"
+    optimizer: Literal["rmsprop", "adam", "sgd"] = "rmsprop"
+    actor_lr: float = 1e-4
+    critic_lr: float = 1e-3
+    gamma: float = 0.99
+    target_sliding_factor: float = 0.2
+    target_update_period: int = 10
+    noise_sigma_init: float = 1.5
+    noise_decay: float = 0.9995
+    noise_sigma_min: float = 0.0
+    reward_scale: float = 1.0
+    max_grad_norm: float = 0.0
+    lr_final_fraction: float = 1.0
+
+
+@dataclasses.dataclass(frozen=True)
+class ReplayConfig:
+    """Experience replay (MODEL.md, Algorithm 1).
+
+    kind: ``prioritised`` (sum tree) or ``uniform``.
+    capacity: transitions held (one per UAV per env step).
+    batch_size: transitions per gradient update.
+    alpha, mu, b: P(i) = (mu p_i^alpha + b) / sum_j (mu p_j^alpha + b).
+    beta_start / beta_end: importance-sampling exponent, annealed linearly over training.
+    priority_eps: priorities are |TD| + priority_eps.
+    staging: run the paper's staging filter on each iteration's transitions.
+    staging_keep_fraction: fraction of staged transitions kept (by priority, without replacement).
+    """
+
+    kind: Literal["prioritised", "uniform"] = "prioritised"
+    capacity: int = 2**18
+    batch_size: int = 256
+    alpha: float = 0.6
+    mu: float = 1.0
+    b: float = 0.0
+    beta_start: float = 0.4
+    beta_end: float = 1.0
+    priority_eps: float = 1e-3
+    staging: bool = True
+    staging_keep_fraction: float = 0.5
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainConfig:
+    """The training loop and its bookkeeping.
+
+    num_envs: episodes simulated in parallel.
+    total_env_steps: env steps summed over all env slots (each holds num_uavs agents).
+    steps_per_iteration: env steps per slot collected before each round of updates.
+    updates_per_iteration: gradient updates per iteration.
+    warmup_env_steps: env steps collected before the first update.
+    iterations_per_chunk: iterations per compiled call of the CLI runner (one metrics row).
+    checkpoint_every_chunks: a checkpoint every this many chunks (and at the end).
+    seed: the run's PRNG seed.
+    eval_episodes: greedy episodes of the evaluation that follows `make train`.
+    greedy_eval_episodes: greedy (noise-free) episodes played after every
+        `greedy_eval_every_chunks` chunks to log `greedy_success_rate` and keep
+        the best policy in `<run_dir>/best_policy` (0 disables).
+    greedy_eval_every_chunks: chunks between two greedy evaluations.
+    """
+
+    num_envs: int = 64
+    total_env_steps: int = 1_000_000
+    steps_per_iteration: int = 1
+    updates_per_iteration: int = 1
+    warmup_env_steps: int = 10_000
+    iterations_per_chunk: int = 100
+    checkpoint_every_chunks: int = 10
+    seed: int = 0
+    eval_episodes: int = 2048
+    greedy_eval_episodes: int = 256
+    greedy_eval_every_chunks: int = 1
+
+
+@dataclasses.dataclass(frozen=True)
+class Config:
+    """A whole training run."""
+
+    env: EnvConfig = dataclasses.field(default_factory=EnvConfig)
+    agent: AgentConfig = dataclasses.field(default_factory=AgentConfig)
+    replay: ReplayConfig = dataclasses.field(default_factory=ReplayConfig)
+    train: TrainConfig = dataclasses.field(default_factory=TrainConfig)
+
+    @property
+    def num_iterations(self) -> int:
+        """Iterations of the fused program (rounded down to whole iterations)."""
+        return self.train.total_env_steps // (self.train.num_envs * self.train.steps_per_iteration)
+
+    @property
+    def num_updates(self) -> int:
+        """Gradient updates of the whole run (after the warm-up)."""
+        learning = max(self.num_iterations - self.warmup_iterations, 0)
+        return learning * self.train.updates_per_iteration
+
+    @property
+    def warmup_iterations(self) -> int:
+        """Iterations that only collect, before the first gradient update."""
+        per_iteration = self.train.num_envs * self.train.steps_per_iteration
+        return -(-self.train.warmup_env_steps // per_iteration)
+
+    @property
+    def transitions_per_iteration(self) -> int:
+        """Transitions an iteration collects (before the staging filter)."""
+        return self.train.num_envs * self.train.steps_per_iteration * self.env.num_uavs
+
+    @property
+    def transitions_added_per_iteration(self) -> int:
+        """Transitions an iteration writes to the replay buffer."""
+        if not self.replay.staging:
+            return self.transitions_per_iteration
+        return max(1, round(self.replay.staging_keep_fraction * self.transitions_per_iteration))
+
+
+SECTIONS = {"env": EnvConfig, "agent": AgentConfig, "replay": ReplayConfig, "train": TrainConfig}
+
+_POSITIVE = {
+    "agent.actor_lr", "agent.critic_lr", "agent.target_update_period", "agent.reward_scale",
+    "replay.capacity", "replay.batch_size", "replay.mu", "replay.priority_eps",
+    "train.num_envs", "train.total_env_steps", "train.steps_per_iteration",
+    "train.iterations_per_chunk", "train.checkpoint_every_chunks", "train.eval_episodes",
+    "train.greedy_eval_every_chunks",
+    "env.num_uavs",
+}
+_NON_NEGATIVE = {
+    "agent.noise_sigma_init", "agent.noise_sigma_min", "agent.max_grad_norm", "replay.alpha",
+    "replay.b", "replay.beta_start", "replay.beta_end", "train.updates_per_iteration",
+    "train.warmup_env_steps", "train.seed", "train.greedy_eval_episodes",
+}
+_UNIT_INTERVAL = {"agent.gamma", "agent.target_sliding_factor", "agent.noise_decay",
+                  "agent.lr_final_fraction",
+                  "replay.beta_start", "replay.beta_end"}
+
+
+def _yaml_exponent_float(value: Any) -> Any:
+    """`1e-3` as a float: YAML 1.1 (PyYAML) reads exponents without a dot as strings."""
+    if isinstance(value, str):
+        try:
+            return float(value)
+        except ValueError:
+            return value
+    return value
+
+
+def _check_type(name: str, value: Any, annotation: Any) -> Any:
+    """`value` converted to `annotation` (int, float, bool, str, Literal, tuple[int, ...])."""
+    origin = typing.get_origin(annotation)
+    if origin is Literal:
+        if value not in typing.get_args(annotation):
+            raise ConfigError(f"{name}={value!r} is invalid: choose one of "
+                              f"{list(typing.get_args(annotation))}")
+        return value
+    if origin is tuple:
+        if not isinstance(value, Sequence) or isinstance(value, str) or not value:
+            raise ConfigError(f"{name}={value!r} is invalid: expected a non-empty list of integers")
+        return tuple(_check_type(f"{name}[{i}]", v, int) for i, v in enumerate(value))
+    if annotation is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(f"{name}={value!r} is invalid: expected true or false")
+        return value
+    if annotation is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f"{name}={value!r} is invalid: expected an integer")
+        return value
+    if annotation is float:
+        value = _yaml_exponent_float(value)
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ConfigError(f"{name}={value!r} is invalid: expected a number")
+        if value != value or value in (float("inf"), float("-inf")):
+            raise ConfigError(f"{name}={value!r} is invalid: expected a finite number")
+        return float(value)
+    if annotation is str:
+        if not isinstance(value, str):
+            raise ConfigError(f"{name}={value!r} is invalid: expected a string")
+        return value
+    if typing.get_origin(annotation) in (Mapping, dict) or annotation is Mapping:
+        if not isinstance(value, Mapping):
+            raise ConfigError(f"{name}={value!r} is invalid: expected a mapping")
+        return FrozenDict({k: tuple(v) if isinstance(v, list) else v for k, v in value.items()})
+    raise TypeError(f"unsupported config annotation {annotation!r} for {name}")
+
+
+def _check_range(name: str, value: Any) -> None:
+    if name in _POSITIVE and value <= 0:
+        raise ConfigError(f"{name}={value!r} is invalid: must be > 0")
+    if name in _NON_NEGATIVE and value < 0:
+        raise ConfigError(f"{name}={value!r} is invalid: must be >= 0")
+    if name in _UNIT_INTERVAL and not 0 <= value <= 1:
+        raise ConfigError(f"{name}={value!r} is invalid: must be in [0, 1]")
+    if name in ("agent.actor_hidden", "agent.critic_hidden") and min(value) < 1:
+        raise ConfigError(f"{name}={list(value)!r} is invalid: widths must be >= 1")
+    if name == "replay.staging_keep_fraction" and not 0 < value <= 1:
+        raise ConfigError(f"{name}={value!r} is invalid: must be in (0, 1]")
+
+
+def _build_section(section: str, cls: type, raw: Any) -> Any:
+    if raw is None:
+        raw = {}
+    if not isinstance(raw, Mapping):
+        raise ConfigError(f"section {section!r} must be a mapping, got {raw!r}")
+    hints = typing.get_type_hints(cls)
+    known = [f.name for f in dataclasses.fields(cls)]
+    unknown = sorted(set(raw) - set(known))
+    if unknown:
+        raise ConfigError(f"unknown key(s) {[f'{section}.{k}' for k in unknown]}; "
+                          f"known keys of {section!r}: {known}")
+    values = {}
+    for key, value in raw.items():
+        name = f"{section}.{key}"
+        values[key] = _check_type(name, value, hints[key])
+        _check_range(name, values[key])
+    return cls(**values)
+
+
+def _check_consistency(config: Config) -> Config:
+    try:
+        config.env.make_params()
+    except (TypeError, ValueError) as error:
+        raise ConfigError(f"env: {error}") from None
+    if config.num_iterations < 1:
+        raise ConfigError(
+            f"train.total_env_steps={config.train.total_env_steps} is invalid: it must be at "
+            f"least num_envs * steps_per_iteration = "
+            f"{config.train.num_envs * config.train.steps_per_iteration}")
+    if config.warmup_iterations >= config.num_iterations and config.train.updates_per_iteration:
+        raise ConfigError(
+            f"train.warmup_env_steps={config.train.warmup_env_steps} is invalid: it leaves no "
+            f"env steps for learning (total_env_steps={config.train.total_env_steps})")
+    added = config.transitions_added_per_iteration
+    if added > config.replay.capacity:
+        raise ConfigError(
+            f"replay.capacity={config.replay.capacity} is invalid: one iteration adds {added} "
+            f"transitions (num_envs * steps_per_iteration * num_uavs, after staging)")
+    warmup_transitions = config.warmup_iterations * added
+    if config.train.updates_per_iteration and warmup_transitions < config.replay.batch_size:
+        raise ConfigError(
+            f"train.warmup_env_steps={config.train.warmup_env_steps} is invalid: the warm-up "
+            f"adds {warmup_transitions} transitions, fewer than replay.batch_size="
+            f"{config.replay.batch_size}")
+    return config
+
+
+def config_from_dict(raw: Any) -> Config:
+    """A validated `Config` from a nested mapping (the YAML document)."""
+    if raw is None:
+        raw = {}
+    if not isinstance(raw, Mapping):
+        raise ConfigError(f"a config must be a mapping of sections {list(SECTIONS)}, got {raw!r}")
+    unknown = sorted(set(raw) - set(SECTIONS))
+    if unknown:
+        raise ConfigError(f"unknown section(s) {unknown}; known sections: {list(SECTIONS)}")
+    sections = {name: _build_section(name, cls, raw.get(name)) for name, cls in SECTIONS.items()}
+    return _check_consistency(Config(**sections))
+
+
+def config_to_dict(config: Config) -> dict[str, Any]:
+    """Plain nested dict (lists, not tuples) that `config_from_dict` reads back."""
+    out = {}
+    for name in SECTIONS:
+        section = {}
+        for field in dataclasses.fields(getattr(config, name)):
+            value = getattr(getattr(config, name), field.name)
+            if isinstance(value, tuple):
+                value = list(value)
+            elif isinstance(value, Mapping):
+                value = {k: list(v) if isinstance(v, tuple) else v for k, v in value.items()}
+            section[field.name] = value
+        out[name] = section
+    return out
+
+
+def apply_overrides(raw: Mapping[str, Any], overrides: Sequence[str]) -> dict[str, Any]:
+    """`raw` with ``section.key=value`` overrides applied (value parsed as YAML)."""
+    result = {name: dict(raw.get(name) or {}) for name in raw}
+    for item in overrides:
+        path, sep, text = item.partition("=")
+        parts = path.strip().split(".")
+        if not sep or len(parts) < 2 or not all(parts):
+            raise ConfigError(f"override {item!r} is invalid: expected section.key=value "
+                              f"(e.g. agent.gamma=0.95)")
+        if parts[0] not in SECTIONS:
+            raise ConfigError(f"override {item!r}: unknown section {parts[0]!r}; known "
+                              f"sections: {list(SECTIONS)}")
+        try:
+            value = yaml.safe_load(text)
+        except yaml.YAMLError as error:
+            raise ConfigError(f"override {item!r}: cannot parse the value: {error}") from None
+        node = result.setdefault(parts[0], {})
+        for part in parts[1:-1]:
+            child = node.get(part)
+            node[part] = dict(child) if isinstance(child, Mapping) else {}
+            node = node[part]
+        node[parts[-1]] = value
+    return result
+
+
+def load_config(path: str | Path, overrides: Sequence[str] = ()) -> Config:
+    """Read a YAML config, apply ``section.key=value`` overrides, validate.
+
+    Raises:
+        ConfigError: missing or unreadable file, bad YAML, unknown key, bad value.
+    """
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except OSError as error:
+        raise ConfigError(f"cannot read config {str(path)!r}: {error.strerror}") from None
+    try:
+        raw = yaml.safe_load(text)
+    except yaml.YAMLError as error:
+        raise ConfigError(f"config {str(path)!r} is not valid YAML: {error}") from None
+    if raw is not None and not isinstance(raw, Mapping):
+        raise ConfigError(f"config {str(path)!r} must be a mapping of sections {list(SECTIONS)}")
+    return config_from_dict(apply_overrides(raw or {}, overrides))
+
+
+def save_config(config: Config, path: str | Path) -> None:
+    """Write the resolved config as YAML (readable by `load_config`)."""
+    Path(path).write_text(yaml.safe_dump(config_to_dict(config), sort_keys=False))

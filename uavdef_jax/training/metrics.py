@@ -1,0 +1,117 @@
+"""Rows of `metrics.csv`: one per chunk of iterations, flat ``name -> number``."""
+
+from __future__ import annotations
+
+import csv
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import jax
+import numpy as np
+
+from uavdef_jax.env.reward import OUTCOME_NAMES
+from uavdef_jax.evaluation.stats import GUIDANCE_NAMES
+
+# Columns that measure the machine, not the learning; they differ between equal runs.
+TIMING_COLUMNS = ("wall_time_s", "env_steps_per_s", "updates_per_s")
+NETWORKS = ("actor", "critic", "target_actor", "target_critic")
+
+
+def chunk_row(metrics: Any) -> dict[str, float]:
+    """Learning metrics of one chunk from `IterationMetrics` stacked over its iterations."""
+    m = jax.tree.map(lambda x: np.asarray(x, np.float64), metrics)
+    episodes = m.episodes.sum()
+    updates = m.updates.sum()
+    outcomes = m.outcomes.sum(axis=0)  # [guidance, outcome]
+
+    def per_episode(total):
+        return float(total / episodes) if episodes else float("nan")
+
+    def per_update(total):
+        return float(total / updates) if updates else float("nan")
+
+    row = {
+        "episodes_in_chunk": int(episodes),
+        "return_mean": per_episode(m.return_sum.sum()),
+        "success_rate": per_episode(outcomes[:, 1].sum()),
+        "episode_length_mean": per_episode(m.length_sum.sum()),
+    }
+    for code, name in enumerate(OUTCOME_NAMES):
+        if code:
+            row[f"outcome/{name}"] = per_episode(outcomes[:, code].sum())
+    for law, law_name in enumerate(GUIDANCE_NAMES):
+        law_episodes = outcomes[law].sum()
+        row[f"{law_name}/episodes"] = int(law_episodes)
+        for code, name in enumerate(OUTCOME_NAMES):
+            if code:
+                row[f"{law_name}/{name}"] = (float(outcomes[law, code] / law_episodes)
+                                             if law_episodes else float("nan"))
+    row.update({
+        "critic_loss": per_update(m.critic_loss_sum.sum()),
+        "actor_loss": per_update(m.actor_loss_sum.sum()),
+        "q_mean": per_update(m.q_sum.sum()),
+        "noise_sigma": float(m.noise_sigma.mean()),
+    })
+    return row
+
+
+def parameter_stats(agent_state: Any) -> dict[str, float]:
+    """Mean and variance of every layer's kernel and bias, eval and target networks.
+
+    The paper's figures 13-18 plot these over training.
+    """
+    trees = dict(zip(NETWORKS, (agent_state.actor_params, agent_state.critic_params,
+                                agent_state.target_actor_params,
+                                agent_state.target_critic_params), strict=True))
+    row = {}
+    for network, tree in trees.items():
+        for path, leaf in jax.tree_util.tree_flatten_with_path(tree)[0]:
+            name = "/".join(str(getattr(p, "key", p)) for p in path if
+                            getattr(p, "key", None) != "params")
+            values = np.asarray(leaf, np.float64)
+            row[f"params/{network}/{name}/mean"] = float(values.mean())
+            row[f"params/{network}/{name}/var"] = float(values.var())
+    return row
+
+
+class MetricsLog:
+    """Append-only CSV of chunk rows; survives resume by truncating to a row count."""
+
+    def __init__(self, path: Path):
+        self.path = path
+        self.columns: list[str] | None = None
+        if path.exists():
+            with path.open(newline="") as file:
+                header = next(csv.reader(file), None)
+            self.columns = header or None
+
+    def rows(self) -> list[dict[str, str]]:
+        """All rows, as strings (empty if there is no file)."""
+        if not self.path.exists():
+            return []
+        with self.path.open(newline="") as file:
+            return list(csv.DictReader(file))
+
+    def truncate(self, num_rows: int) -> None:
+        """Keep the header and the first `num_rows` rows (those a checkpoint covers)."""
+        rows = self.rows()
+        if len(rows) < num_rows:
+            raise ValueError(f"{self.path} has {len(rows)} rows but the checkpoint covers "
+                             f"{num_rows}; the metrics file does not belong to this checkpoint")
+        self._write(rows[:num_rows], "w")
+
+    def append(self, row: Mapping[str, float]) -> None:
+        """Append one row (the first row fixes the columns)."""
+        if self.columns is None:
+            self.columns = list(row)
+            self._write([], "w")
+        self._write([row], "a")
+
+    def _write(self, rows, mode: str) -> None:
+        with self.path.open(mode, newline="") as file:
+            writer = csv.DictWriter(file, fieldnames=self.columns)
+            if mode == "w":
+                writer.writeheader()
+            writer.writerows(rows)
+            file.flush()

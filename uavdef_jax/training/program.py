@@ -1,0 +1,294 @@
+"""The fused training program: rollouts, replay and DDPG updates in one `lax.scan`.
+
+One iteration = act with exploration noise on every env slot for
+`steps_per_iteration` cycles -> stage (optionally filter by |TD|) and insert the
+transitions -> `updates_per_iteration` gradient updates (each with its periodic
+target update). The first `warmup_iterations` only collect.
+
+`make_train(config)` returns `train(key)`, a pure function that compiles once
+and can be vmapped over seeds. `make_trainer(config)` exposes the pieces
+(`init`, `iteration`, `run_iterations`) that the chunked CLI runner drives.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+from uavdef_jax.agents.ddpg import (
+    DDPG,
+    DDPGState,
+    Transition,
+    UpdateMetrics,
+    add_exploration_noise,
+    make_ddpg,
+    noise_sigma,
+)
+from uavdef_jax.config import Config
+from uavdef_jax.env.environment import UAVDefenseEnv
+from uavdef_jax.env.params import EnvParams
+from uavdef_jax.env.reward import OUTCOME_NAMES
+from uavdef_jax.env.state import EnvState
+from uavdef_jax.evaluation.rollouts import play_first_episodes
+from uavdef_jax.replay import (
+    Replay,
+    ReplayState,
+    make_prioritised_replay,
+    make_uniform_replay,
+    select_by_priority,
+)
+
+NUM_GUIDANCE_LAWS = 2
+NUM_OUTCOMES = len(OUTCOME_NAMES)
+
+
+@struct.dataclass
+class TrainState:
+    """Everything the next iteration depends on (all of it goes into a checkpoint)."""
+
+    agent: DDPGState
+    replay: ReplayState
+    env_state: EnvState  # leaves [num_envs, ...]
+    obs: jax.Array  # [num_envs, num_uavs, obs_dim]
+    episode_return: jax.Array  # [num_envs] running team return (mean over UAVs) of each episode
+    key: jax.Array  # PRNG key of the next iteration
+    iteration: jax.Array  # [] int32, iterations done
+
+
+class IterationMetrics(NamedTuple):
+    """Sums over one iteration (the runner aggregates several)."""
+
+    episodes: jax.Array  # [] int32, episodes that ended
+    return_sum: jax.Array  # [] float32, sum of their team returns
+    length_sum: jax.Array  # [] int32, sum of their lengths in cycles
+    outcomes: jax.Array  # [2, 5] int32, ended episodes by guidance law x outcome code
+    updates: jax.Array  # [] int32, gradient updates done
+    critic_loss_sum: jax.Array  # [] float32, summed over updates
+    actor_loss_sum: jax.Array  # [] float32
+    q_sum: jax.Array  # [] float32, batch-mean Q summed over updates
+    noise_sigma: jax.Array  # [] float32, mean exploration sigma of the iteration's cycles
+    env_steps: jax.Array  # [] int32, env steps collected (num_envs * steps_per_iteration)
+
+
+@struct.dataclass
+class Trainer:
+    """The bound components of a run and the pure functions over `TrainState`."""
+
+    config: Config = struct.field(pytree_node=False)
+    env: UAVDefenseEnv = struct.field(pytree_node=False)
+    env_params: EnvParams
+    agent: DDPG = struct.field(pytree_node=False)
+    replay: Replay = struct.field(pytree_node=False)
+
+    def init(self, key: jax.Array) -> TrainState:
+        """Fresh networks, an empty buffer and `num_envs` freshly reset episodes."""
+        agent_key, reset_key, next_key = jax.random.split(key, 3)
+        num_envs = self.config.train.num_envs
+        obs, env_state = jax.vmap(self.env.reset, (0, None))(
+            jax.random.split(reset_key, num_envs), self.env_params)
+        obs_dim = self.env_params.observation_dim
+        example = Transition(
+            obs=jnp.zeros((obs_dim,), jnp.float32),
+            action=jnp.zeros((2,), jnp.float32),
+            reward=jnp.zeros((), jnp.float32),
+            next_obs=jnp.zeros((obs_dim,), jnp.float32),
+            terminated=jnp.zeros((), jnp.float32),
+        )
+        return TrainState(
+            agent=self.agent.init(agent_key, obs_dim),
+            replay=self.replay.init(example),
+            env_state=env_state,
+            obs=obs,
+            episode_return=jnp.zeros((num_envs,), jnp.float32),
+            key=next_key,
+            iteration=jnp.zeros((), jnp.int32),
+        )
+
+    def collect(self, state: TrainState, key: jax.Array):
+        """Run `steps_per_iteration` noisy cycles on every env slot.
+
+        Returns the advanced state and (transitions [T, E, N, ...], episode
+        metrics summed over the cycles).
+        """
+        num_envs = self.config.train.num_envs
+        agent_config = self.agent.config
+        step = jax.vmap(self.env.step, (0, 0, 0, None))
+
+        def one_cycle(carry, cycle_key):
+            env_state, obs, episode_return = carry
+            noise_key, step_key = jax.random.split(cycle_key)
+            sigma = noise_sigma(env_state.episode_index, agent_config.noise_sigma_init,
+                                agent_config.noise_decay, agent_config.noise_sigma_min)
+            greedy = self.agent.act(state.agent.actor_params, obs)
+            action = add_exploration_noise(noise_key, greedy, sigma[:, None],
+                                           self.agent.action_scale)
+            next_obs, env_state, reward, terminated, truncated, info = step(
+                jax.random.split(step_key, num_envs), env_state, action, self.env_params)
+            transition = Transition(
+                obs=obs,
+                action=action,
+                reward=reward,
+                next_obs=info["final_observation"],
+                terminated=jnp.broadcast_to(terminated[:, None], reward.shape).astype(
+                    jnp.float32),
+            )
+            episode_return = episode_return + jnp.mean(reward, axis=-1)
+            done = terminated | truncated
+            outcome_one_hot = (
+                (info["guidance"][:, None, None] == jnp.arange(NUM_GUIDANCE_LAWS)[:, None])
+                & (info["outcome"][:, None, None] == jnp.arange(NUM_OUTCOMES))
+                & done[:, None, None]
+            )
+            metrics = (
+                jnp.sum(done, dtype=jnp.int32),
+                jnp.sum(jnp.where(done, episode_return, 0.0)),
+                jnp.sum(jnp.where(done, info["episode_length"], 0), dtype=jnp.int32),
+                jnp.sum(outcome_one_hot, axis=0, dtype=jnp.int32),
+                jnp.mean(sigma),
+            )
+            episode_return = jnp.where(done, 0.0, episode_return)
+            return (env_state, next_obs, episode_return), (transition, metrics)
+
+        keys = jax.random.split(key, self.config.train.steps_per_iteration)
+        (env_state, obs, episode_return), (transitions, metrics) = jax.lax.scan(
+            one_cycle, (state.env_state, state.obs, state.episode_return), keys)
+        state = state.replace(env_state=env_state, obs=obs, episode_return=episode_return)
+        return state, transitions, jax.tree.map(lambda m: jnp.sum(m, axis=0), metrics)
+
+    def store(self, agent_state: DDPGState, replay_state: ReplayState,
+              transitions: Transition, key: jax.Array) -> ReplayState:
+        """Insert an iteration's transitions, through the staging filter if enabled.
+
+        The staging filter (Algorithm 1, lines 11-16) scores every staged
+        transition by |TD| under the current critic and keeps a fixed fraction,
+        drawn without replacement with P proportional to priority^alpha; the
+        kept ones enter with those priorities, the rest are dropped.
+        """
+        config = self.config.replay
+        flat = jax.tree.map(lambda x: x.reshape((-1,) + x.shape[3:]), transitions)
+        if not config.staging:
+            return self.replay.add(replay_state, flat)
+        priorities = jnp.abs(self.agent.td_errors(agent_state, flat)) + config.priority_eps
+        kept = select_by_priority(key, priorities, self.config.transitions_added_per_iteration,
+                                  config.alpha)
+        return self.replay.add(replay_state, jax.tree.map(lambda x: x[kept], flat),
+                               priorities[kept])
+
+    def learn(self, agent_state: DDPGState, replay_state: ReplayState, key: jax.Array,
+              beta: jax.Array):
+        """`updates_per_iteration` prioritised DDPG updates with priority refresh."""
+        eps = self.config.replay.priority_eps
+
+        def one_update(carry, update_key):
+            agent_state, replay_state = carry
+            sample = self.replay.sample(replay_state, update_key, beta)
+            agent_state, td, metrics = self.agent.update(agent_state, sample.experience,
+                                                         sample.weights)
+            replay_state = self.replay.update_priorities(replay_state, sample.indices,
+                                                         jnp.abs(td) + eps)
+            return (agent_state, replay_state), metrics
+
+        keys = jax.random.split(key, self.config.train.updates_per_iteration)
+        (agent_state, replay_state), metrics = jax.lax.scan(
+            one_update, (agent_state, replay_state), keys)
+        return agent_state, replay_state, jax.tree.map(jnp.sum, metrics)
+
+    def beta(self, iteration: jax.Array) -> jax.Array:
+        """Importance-sampling exponent, linear from beta_start to beta_end over the run."""
+        config = self.config.replay
+        progress = jnp.minimum(iteration / max(self.config.num_iterations - 1, 1), 1.0)
+        return config.beta_start + (config.beta_end - config.beta_start) * progress
+
+    def iteration(self, state: TrainState) -> tuple[TrainState, IterationMetrics]:
+        """One iteration of collect -> store -> (after warm-up) learn."""
+        key, collect_key, store_key, learn_key = jax.random.split(state.key, 4)
+        state, transitions, (episodes, returns, lengths, outcomes, sigma) = self.collect(
+            state, collect_key)
+        replay_state = self.store(state.agent, state.replay, transitions, store_key)
+        num_updates = self.config.train.updates_per_iteration
+        zero = jnp.zeros((), jnp.float32)
+
+        def learn(operands):
+            agent_state, replay_state = operands
+            agent_state, replay_state, metrics = self.learn(
+                agent_state, replay_state, learn_key, self.beta(state.iteration))
+            return agent_state, replay_state, metrics, jnp.int32(num_updates)
+
+        def skip(operands):
+            agent_state, replay_state = operands
+            return agent_state, replay_state, UpdateMetrics(zero, zero, zero), jnp.int32(0)
+
+        learning = state.iteration >= self.config.warmup_iterations
+        if num_updates:
+            agent_state, replay_state, (critic_loss, actor_loss, q), updates = jax.lax.cond(
+                learning, learn, skip, (state.agent, replay_state))
+        else:
+            agent_state, updates = state.agent, 0
+            critic_loss, actor_loss, q = UpdateMetrics(zero, zero, zero)
+        metrics = IterationMetrics(
+            episodes=episodes,
+            return_sum=returns,
+            length_sum=lengths,
+            outcomes=outcomes,
+            updates=jnp.int32(updates),
+            critic_loss_sum=critic_loss,
+            actor_loss_sum=actor_loss,
+            q_sum=q,
+            noise_sigma=sigma / self.config.train.steps_per_iteration,
+            env_steps=jnp.int32(self.config.train.num_envs * self.config.train.steps_per_iteration),
+        )
+        state = state.replace(agent=agent_state, replay=replay_state, key=key,
+                              iteration=state.iteration + 1)
+        return state, metrics
+
+    def greedy_outcomes(self, actor_params, key: jax.Array, num_episodes: int):
+        """Outcome codes [num_episodes] of noise-free episodes of the actor (one per slot)."""
+        def act(_, obs):
+            return self.agent.act(actor_params, obs)
+
+        return play_first_episodes(self.env, act, self.env_params, key, num_episodes)[0]
+
+    def run_iterations(self, state: TrainState, num_iterations: int):
+        """`num_iterations` iterations in one `lax.scan`; metrics stacked [num_iterations]."""
+        return jax.lax.scan(lambda s, _: self.iteration(s), state, None, length=num_iterations)
+
+
+def make_replay(config: Config) -> Replay:
+    """The replay buffer of `config.replay`."""
+    replay = config.replay
+    sizes = dict(capacity=replay.capacity, add_batch_size=config.transitions_added_per_iteration,
+                 sample_batch_size=replay.batch_size)
+    if replay.kind == "uniform":
+        return make_uniform_replay(**sizes)
+    return make_prioritised_replay(**sizes, alpha=replay.alpha, mu=replay.mu, b=replay.b)
+
+
+def make_trainer(config: Config) -> Trainer:
+    """Bind env, agent and replay of a validated `Config`."""
+    env_params = config.env.make_params()
+    action_scale = (env_params.accel_tangential_max, env_params.accel_normal_max)
+    return Trainer(
+        config=config,
+        env=UAVDefenseEnv(),
+        env_params=env_params,
+        agent=make_ddpg(config.agent, action_scale, config.num_updates),
+        replay=make_replay(config),
+    )
+
+
+def make_train(config: Config) -> Callable[[jax.Array], tuple[TrainState, IterationMetrics]]:
+    """`train(key) -> (final TrainState, IterationMetrics stacked [num_iterations])`.
+
+    Pure and compiled as one program: `jax.jit(make_train(config))(key)`, or
+    `jax.jit(jax.vmap(make_train(config)))(keys)` for several seeds at once.
+    """
+    trainer = make_trainer(config)
+
+    def train(key: jax.Array):
+        return trainer.run_iterations(trainer.init(key), config.num_iterations)
+
+    return train
