@@ -416,6 +416,15 @@ def update_markdown(path: Path, section: str,
     path.write_text(text)
 
 
+def write_report(report: dict, out: Path, markdown: Path, section: str,
+                 markers: tuple[str, str] = (MARKER_START, MARKER_END)) -> None:
+    """Write the JSON report to `out` and its section into the `markdown` file; say so."""
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(report, indent=2) + "\n")
+    update_markdown(markdown, section, markers)
+    print(f"wrote {out} and {markdown}")
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run the benchmark, write the JSON report and the Markdown section."""
     argv = sys.argv[1:] if argv is None else argv
@@ -427,10 +436,7 @@ def main(argv: list[str] | None = None) -> int:
                          "steps": args.steps, "repeats": args.repeats, "command": command,
                          "out": str(args.out), "numpy_budget_s": NUMPY_BUDGET_S},
               "measurements": rows, "table": comparison_rows(rows)}
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(report, indent=2) + "\n")
-    update_markdown(args.markdown, markdown_section(report))
-    print(f"wrote {args.out} and {args.markdown}")
+    write_report(report, args.out, args.markdown, markdown_section(report))
     return 0
 
 

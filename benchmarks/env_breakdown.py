@@ -10,7 +10,6 @@ in one process, best of the timed calls) estimate the cost of each part. Writes
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from collections.abc import Callable
 from pathlib import Path
@@ -25,7 +24,7 @@ from benchmarks.env import (
     machine_info,
     make_rollout,
     time_rollout,
-    update_markdown,
+    write_report,
 )
 from uavdef_jax.env.draws import sample_step_draws
 
@@ -123,10 +122,7 @@ def main(argv: list[str] | None = None) -> int:
               "config": {"num_envs": args.num_envs, "num_uavs": args.num_uavs,
                          "steps": args.steps, "repeats": args.repeats,
                          "command": command.strip()}}
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(report, indent=2) + "\n")
-    update_markdown(args.markdown, markdown_section(report), MARKERS)
-    print(f"wrote {args.out} and {args.markdown}")
+    write_report(report, args.out, args.markdown, markdown_section(report), MARKERS)
     return 0
 
 

@@ -25,7 +25,6 @@ Results go to a JSON file and to this script's own section of a Markdown file.
 from __future__ import annotations
 
 import argparse
-import json
 import shlex
 import statistics
 import sys
@@ -39,7 +38,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax import lax
 
-from benchmarks.env import _positive_int, machine_info, update_markdown
+from benchmarks.env import _positive_int, machine_info, write_report
 from uavdef_jax.replay import make_prioritised_replay
 
 MARKERS = ("<!-- replay-benchmark:start -->", "<!-- replay-benchmark:end -->")
@@ -316,10 +315,7 @@ def main(argv: list[str] | None = None) -> int:
               f"({_us(row['ours_loop_us'])} in a loop), flashbax {_us(row['flashbax_call_us'])} "
               f"({_us(row['flashbax_loop_us'])}), ratio {_ratio(row['ratio_call'])} "
               f"({_ratio(row['ratio_loop'])})", flush=True)
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(report, indent=2) + "\n")
-    update_markdown(args.markdown, markdown_section(report), MARKERS)
-    print(f"wrote {args.out} and {args.markdown}")
+    write_report(report, args.out, args.markdown, markdown_section(report), MARKERS)
     return 0
 
 

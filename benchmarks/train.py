@@ -27,7 +27,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import shlex
 import statistics
 import sys
@@ -39,7 +38,7 @@ from typing import Any
 import jax
 import numpy as np
 
-from benchmarks.env import _positive_int, _rate, machine_info, update_markdown
+from benchmarks.env import _positive_int, _rate, machine_info, write_report
 from uavdef_jax.config import Config, load_config
 from uavdef_jax.training.program import Trainer, TrainState, make_trainer
 
@@ -358,10 +357,7 @@ def main(argv: list[str] | None = None) -> int:
                          "repeats": args.repeats, "seed": args.seed, "command": command,
                          "out": str(args.out)},
               "rows": rows}
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(report, indent=2) + "\n")
-    update_markdown(args.markdown, markdown_section(report), MARKERS)
-    print(f"wrote {args.out} and {args.markdown}")
+    write_report(report, args.out, args.markdown, markdown_section(report), MARKERS)
     return 0
 
 

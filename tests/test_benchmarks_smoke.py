@@ -116,8 +116,8 @@ def test_replay_benchmark_writes_json_and_its_own_section(tmp_path):
     report["unavailable"] = {"flashbax": "flashbax not importable"}
     report["table"] = replay_bench.comparison_rows(report["measurements"])
     assert all(row["flashbax_call_us"] is None for row in report["table"])
-    replay_bench.update_markdown(markdown, replay_bench.markdown_section(report),
-                                 replay_bench.MARKERS)
+    env_bench.update_markdown(markdown, replay_bench.markdown_section(report),
+                              replay_bench.MARKERS)
     rerun = markdown.read_text()
     assert rerun.count(replay_bench.MARKERS[0]) == rerun.count(replay_bench.MARKERS[1]) == 1
     assert rerun.startswith("# Benchmarks\n\nKept.\n") and "flashbax not importable" in rerun

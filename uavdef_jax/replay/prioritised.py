@@ -146,6 +146,17 @@ def check_batch(batch: PyTree, add_batch_size: int) -> None:
                              f"({add_batch_size}), got shape {shape}")
 
 
+def check_priority_update(state: ReplayState, indices: Any, priorities: Any
+                          ) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """(indices int32 [K], priorities float32 [K], valid [K]: index in [0, size))."""
+    indices = jnp.asarray(indices, jnp.int32)
+    priorities = jnp.asarray(priorities, jnp.float32)
+    if indices.ndim != 1 or priorities.shape != indices.shape:
+        raise ValueError(f"indices and priorities must both be [K], got {indices.shape} "
+                         f"and {priorities.shape}")
+    return indices, priorities, (indices >= 0) & (indices < state.size)
+
+
 def init_experience(example_item: PyTree, capacity: int) -> PyTree:
     """Zeros with a leading [capacity] axis for every leaf of `example_item`."""
     return jax.tree.map(lambda x: jnp.zeros((capacity, *jnp.shape(x)), jnp.result_type(x)),
@@ -236,12 +247,7 @@ def make_prioritised_replay(capacity: int, add_batch_size: int, sample_batch_siz
 
     def update_priorities(state: ReplayState, indices: jax.Array, priorities: jax.Array
                           ) -> ReplayState:
-        indices = jnp.asarray(indices, jnp.int32)
-        priorities = jnp.asarray(priorities, jnp.float32)
-        if indices.ndim != 1 or priorities.shape != indices.shape:
-            raise ValueError(f"indices and priorities must both be [K], got {indices.shape} "
-                             f"and {priorities.shape}")
-        valid = (indices >= 0) & (indices < state.size)
+        indices, priorities, valid = check_priority_update(state, indices, priorities)
         slots = jnp.where(valid, indices, 0)
         leaves_at = sum_tree.num_leaves(capacity) + slots
 

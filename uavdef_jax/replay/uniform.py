@@ -21,6 +21,7 @@ from uavdef_jax.replay.prioritised import (
     ReplaySample,
     ReplayState,
     check_batch,
+    check_priority_update,
     init_experience,
     validate_sizes,
     write_experience,
@@ -70,12 +71,7 @@ def make_uniform_replay(capacity: int, add_batch_size: int, sample_batch_size: i
 
     def update_priorities(state: ReplayState, indices: jax.Array, priorities: jax.Array
                           ) -> ReplayState:
-        indices = jnp.asarray(indices, jnp.int32)
-        priorities = jnp.asarray(priorities, jnp.float32)
-        if indices.ndim != 1 or priorities.shape != indices.shape:
-            raise ValueError(f"indices and priorities must both be [K], got {indices.shape} "
-                             f"and {priorities.shape}")
-        valid = (indices >= 0) & (indices < state.size)
+        _, priorities, valid = check_priority_update(state, indices, priorities)
         return state.replace(max_priority=jnp.maximum(
             state.max_priority, jnp.max(jnp.where(valid, priorities, -jnp.inf))))
 

@@ -22,6 +22,7 @@ from uavdef_jax.training.metrics import MetricsLog
 Metrics = Mapping[str, np.ndarray]
 
 CURVE_COLUMNS = ("episodes", "wall_time_s", "return_mean", "success_rate")
+GREEDY_COLUMN = "greedy_success_rate"  # optional: plotted with the training success
 PARAMS_PREFIX = "params/"
 TARGET_PREFIX = "target_"
 STEP_COLUMN = "env_steps"
@@ -74,7 +75,8 @@ def plot_training_curves(metrics: Metrics, title: str = "") -> Figure:
     """Mean episode return and success rate per chunk, against episodes and wall-clock.
 
     Panels: return vs episodes, success vs episodes (top); the same against
-    training wall time in seconds (bottom). Needs the columns `CURVE_COLUMNS`.
+    training wall time in seconds (bottom). Needs the columns `CURVE_COLUMNS`;
+    the success panels also show `greedy_success_rate` when the run logged it.
     """
     _require(metrics, CURVE_COLUMNS)
     fig, axes = _new_figure(2, 2, (10.0, 7.0))
@@ -83,12 +85,17 @@ def plot_training_curves(metrics: Metrics, title: str = "") -> Figure:
     for row, (x_name, x_label) in enumerate(xs):
         for col, (y_name, y_label) in enumerate(ys):
             ax = axes[row, col]
-            ax.plot(metrics[x_name], metrics[y_name], marker=".", lw=1.2)
+            ax.plot(metrics[x_name], metrics[y_name], marker=".", lw=1.2,
+                    label="training (with exploration noise)")
             ax.set_xlabel(x_label)
             ax.set_ylabel(y_label)
             ax.grid(alpha=0.3)
             if y_name == "success_rate":
                 ax.set_ylim(-0.02, 1.02)
+                if GREEDY_COLUMN in metrics:
+                    ax.plot(metrics[x_name], metrics[GREEDY_COLUMN], marker=".", lw=1.2,
+                            label="greedy (no noise, fixed episodes)")
+                    ax.legend(loc="lower right")
     fig.suptitle(f"{title}training curves (one point per chunk)")
     return fig
 
