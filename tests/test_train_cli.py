@@ -173,3 +173,30 @@ def test_help_runs_without_jax_errors():
     result = subprocess.run([sys.executable, str(ROOT / "train.py"), "--help"], cwd=ROOT,
                             capture_output=True, text=True, env={**os.environ}, check=True)
     assert "--resume" in result.stdout and "--set" in result.stdout
+
+
+def test_tensorboard_scalars_are_written_when_tensorboardx_is_installed(tmp_path, monkeypatch):
+    written = []
+
+    class FakeSummaryWriter:
+        def __init__(self, logdir):
+            written.append(("logdir", logdir))
+
+        def add_scalar(self, name, value, step):
+            written.append((name, value, step))
+
+        def close(self):
+            written.append(("closed",))
+
+    monkeypatch.setitem(sys.modules, "tensorboardX", _fake_module(FakeSummaryWriter))
+    run_dir = tmp_path / "tb"
+    assert train.main(_tiny(run_dir, chunks=2, every=2)) == 0
+    assert written[0] == ("logdir", str(run_dir / "tensorboard")) and written[-1] == ("closed",)
+    scalars = {(name, step) for name, _, step in (w for w in written if len(w) == 3)}
+    assert ("success_rate", 200) in scalars and ("params/actor/Dense_0/kernel/var", 400) in scalars
+
+
+def _fake_module(summary_writer):
+    module = type(sys)("tensorboardX")
+    module.SummaryWriter = summary_writer
+    return module
