@@ -130,7 +130,8 @@ def test_resume_needs_a_run_and_the_same_config(finished_run, tmp_path, capsys):
     assert train.main(_tiny(tmp_path / "nothing") + ["--resume"]) == 2
     assert "holds no run" in capsys.readouterr().err
     assert train.main(_tiny(finished_run) + ["--resume", "--set", "agent.gamma=0.5"]) == 2
-    assert "config differs" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "config differs" in err and "agent.gamma: 0.99 (saved) vs 0.5 (given)" in err
 
 
 def test_partial_or_missing_checkpoints_give_clear_errors(finished_run, tmp_path, capsys):

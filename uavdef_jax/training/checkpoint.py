@@ -124,20 +124,21 @@ def check_compatible(path: Path, config: Config) -> dict[str, Any]:
     saved = meta.get("config")
     expected = json.loads(json.dumps(config_to_dict(config)))
     if saved != expected:
-        differences = _differences(saved or {}, expected)
+        differences = config_differences(saved or {}, expected)
         raise CheckpointError(f"checkpoint {str(path)!r} comes from an incompatible config; "
                               f"differing keys: {differences}")
     return meta
 
 
-def _differences(saved: dict, expected: dict) -> list[str]:
+def config_differences(saved: dict, expected: dict) -> list[str]:
+    """``section.key: a (saved) vs b (given)`` for each key two config dicts disagree on."""
     keys = []
     for section in sorted(set(saved) | set(expected)):
         a, b = saved.get(section, {}), expected.get(section, {})
         if not isinstance(a, dict) or not isinstance(b, dict):
             keys.append(section)
             continue
-        keys += [f"{section}.{k}: {a.get(k)!r} (checkpoint) vs {b.get(k)!r} (config)"
+        keys += [f"{section}.{k}: {a.get(k)!r} (saved) vs {b.get(k)!r} (given)"
                  for k in sorted(set(a) | set(b)) if a.get(k) != b.get(k)]
     return keys
 

@@ -59,10 +59,11 @@ def _prepare_run_dir(run_dir: Path, config: Config, resume: bool) -> None:
     if resume:
         if not config_path.exists():
             raise RunDirError(f"--resume: {str(run_dir)!r} holds no run ({CONFIG_FILE} missing)")
-        saved = load_config(config_path)
-        if config_to_dict(saved) != config_to_dict(config):
+        saved, wanted = config_to_dict(load_config(config_path)), config_to_dict(config)
+        if saved != wanted:
             raise RunDirError(f"--resume: the config differs from the one saved in "
-                              f"{str(config_path)!r}; resume with the same config")
+                              f"{str(config_path)!r} ({ckpt.config_differences(saved, wanted)}); "
+                              f"resume with the same config")
         return
     if config_path.exists() or (run_dir / METRICS_FILE).exists() or (
             run_dir / ckpt.CHECKPOINT_DIR).exists():
