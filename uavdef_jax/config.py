@@ -232,7 +232,7 @@ def _check_type(name: str, value: Any, annotation: Any) -> Any:
         if not isinstance(value, str):
             raise ConfigError(f"{name}={value!r} is invalid: expected a string")
         return value
-    if typing.get_origin(annotation) in (Mapping, dict) or annotation is Mapping:
+    if origin is Mapping:
         if not isinstance(value, Mapping):
             raise ConfigError(f"{name}={value!r} is invalid: expected a mapping")
         return FrozenDict({k: tuple(v) if isinstance(v, list) else v for k, v in value.items()})

@@ -146,6 +146,20 @@ def check_batch(batch: PyTree, add_batch_size: int) -> None:
                              f"({add_batch_size}), got shape {shape}")
 
 
+def write_ring(state: ReplayState, batch: PyTree, add_batch_size: int, capacity: int
+               ) -> tuple[ReplayState, jax.Array]:
+    """`state` with `batch` written at the ring position (which advances) and the size grown.
+
+    Returns the new state and the slots written, int32 [add_batch_size].
+    """
+    check_batch(batch, add_batch_size)
+    slots = sum_tree.ring_slots(state.insert_position, add_batch_size, capacity)
+    return state.replace(
+        experience=write_experience(state.experience, batch, slots),
+        insert_position=(state.insert_position + add_batch_size) % capacity,
+        size=jnp.minimum(state.size + add_batch_size, capacity)), slots
+
+
 def check_priority_update(state: ReplayState, indices: Any, priorities: Any
                           ) -> tuple[jax.Array, jax.Array, jax.Array]:
     """(indices int32 [K], priorities float32 [K], valid [K]: index in [0, size))."""
@@ -213,9 +227,8 @@ def make_prioritised_replay(capacity: int, add_batch_size: int, sample_batch_siz
 
     def add(state: ReplayState, batch: PyTree, priorities: jax.Array | None = None
             ) -> ReplayState:
-        check_batch(batch, add_batch_size)
         start = state.insert_position
-        slots = (start + jnp.arange(add_batch_size, dtype=jnp.int32)) % capacity
+        state, slots = write_ring(state, batch, add_batch_size, capacity)
         if priorities is None:
             priorities = jnp.broadcast_to(state.max_priority, (add_batch_size,))
             max_priority = state.max_priority
@@ -223,12 +236,9 @@ def make_prioritised_replay(capacity: int, add_batch_size: int, sample_batch_siz
             priorities = jnp.asarray(priorities, jnp.float32).reshape(add_batch_size)
             max_priority = jnp.maximum(state.max_priority, jnp.max(priorities))
         return state.replace(
-            experience=write_experience(state.experience, batch, slots),
             priorities=state.priorities.at[slots].set(priorities, unique_indices=True),
             sum_tree=sum_tree.set_run(state.sum_tree, start, tree_value(priorities), capacity),
-            max_priority=max_priority,
-            insert_position=(start + add_batch_size) % capacity,
-            size=jnp.minimum(state.size + add_batch_size, capacity))
+            max_priority=max_priority)
 
     def sample(state: ReplayState, key: jax.Array, beta: Any) -> ReplaySample:
         root = sum_tree.total(state.sum_tree)

@@ -39,6 +39,11 @@ def num_leaves(capacity: int) -> int:
     return 1 << (capacity - 1).bit_length()
 
 
+def ring_slots(start: jax.Array, count: int, capacity: int) -> jax.Array:
+    """The `count` ring-buffer slots from `start` on, wrapping at `capacity`: int32 [count]."""
+    return (start + jnp.arange(count, dtype=jnp.int32)) % capacity
+
+
 def init(capacity: int) -> jax.Array:
     """An all-zero tree for `capacity` slots: float32 [2 * num_leaves(capacity)]."""
     return jnp.zeros(2 * num_leaves(capacity), jnp.float32)
@@ -96,7 +101,7 @@ def set_run(tree: jax.Array, start: jax.Array, values: jax.Array, capacity: int)
     """
     size, _, low = _split(tree)
     n = values.shape[0]
-    slots = (start + jnp.arange(n, dtype=jnp.int32)) % capacity
+    slots = ring_slots(start, n, capacity)
     tree = tree.at[size + slots].set(values.astype(tree.dtype), unique_indices=True)
     for height in range(1, low + 1):
         level_size = size >> height  # the nodes at this height are [level_size, 2 * level_size)

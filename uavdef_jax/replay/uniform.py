@@ -20,11 +20,10 @@ from uavdef_jax.replay.prioritised import (
     Replay,
     ReplaySample,
     ReplayState,
-    check_batch,
     check_priority_update,
     init_experience,
     validate_sizes,
-    write_experience,
+    write_ring,
 )
 
 
@@ -46,18 +45,11 @@ def make_uniform_replay(capacity: int, add_batch_size: int, sample_batch_size: i
 
     def add(state: ReplayState, batch: PyTree, priorities: jax.Array | None = None
             ) -> ReplayState:
-        check_batch(batch, add_batch_size)
-        start = state.insert_position
-        slots = (start + jnp.arange(add_batch_size, dtype=jnp.int32)) % capacity
-        max_priority = state.max_priority
-        if priorities is not None:
-            priorities = jnp.asarray(priorities, jnp.float32).reshape(add_batch_size)
-            max_priority = jnp.maximum(max_priority, jnp.max(priorities))
-        return state.replace(
-            experience=write_experience(state.experience, batch, slots),
-            max_priority=max_priority,
-            insert_position=(start + add_batch_size) % capacity,
-            size=jnp.minimum(state.size + add_batch_size, capacity))
+        state, _ = write_ring(state, batch, add_batch_size, capacity)
+        if priorities is None:
+            return state
+        priorities = jnp.asarray(priorities, jnp.float32).reshape(add_batch_size)
+        return state.replace(max_priority=jnp.maximum(state.max_priority, jnp.max(priorities)))
 
     def sample(state: ReplayState, key: jax.Array, beta: Any) -> ReplaySample:
         del beta  # every weight is 1
