@@ -6,7 +6,7 @@ STAMP := $(VENV)/.installed-dev
 BENCH_STAMP := $(VENV)/.installed-bench
 RUN_DIR ?= runs/default
 
-.PHONY: install test lint train demo bench clean
+.PHONY: install test lint train demo bench results clean
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -39,6 +39,26 @@ demo: $(STAMP)
 		$(PY) -m uavdef_jax.rollout --policy $$policy --num-uavs 5 --episodes 4096 \
 			--plot figures/$$policy.png || exit 1; \
 	done
+
+# Every number of RESULTS.md, in the order it was measured (hours on a 2-core CPU; each
+# step resumes or skips what a previous call finished, so it can be interrupted).
+results: $(STAMP)
+	$(PY) train.py --seeds 0 1 2 3 4 --run-dir runs/default-seeds \
+		$$(test -f runs/default-seeds/seed_0/config.yaml && echo --resume)
+	$(PY) -m uavdef_jax.sweep_eval --run-dir runs/default-seeds --num-uavs 5 --episodes 10000
+	$(PY) -m uavdef_jax.sweep_eval --run-dir runs/default-seeds --num-uavs 10 20 30 50 \
+		--episodes 2000
+	$(PY) -m uavdef_jax.ablations --out runs/ablations --seeds 0 1 --total-env-steps 1024000
+	$(PY) train.py --config configs/hard.yaml --seeds 0 1 2 --run-dir runs/hard-seeds \
+		$$(test -f runs/hard-seeds/seed_0/config.yaml && echo --resume)
+	$(PY) -m uavdef_jax.sweep_eval --run-dir runs/hard-seeds --num-uavs 3 --episodes 10000
+	$(PY) train.py --config configs/paper.yaml --seeds 0 1 --run-dir runs/paper-seeds \
+		$$(test -f runs/paper-seeds/seed_0/config.yaml && echo --resume)
+	$(PY) -m uavdef_jax.sweep_eval --run-dir runs/paper-seeds --num-uavs 5 --episodes 10000
+	$(PY) -m uavdef_jax.export --run-dir runs/default-seeds/seed_0 --out pretrained/default-5uav \
+		--force
+	$(PY) -m uavdef_jax.figures --sweep runs/default-seeds --policy pretrained/default-5uav \
+		--out docs/figures
 
 bench: $(BENCH_STAMP)
 	$(PY) -m benchmarks.env

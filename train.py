@@ -21,9 +21,14 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                         help="YAML config (default: configs/default.yaml)")
     parser.add_argument("--num-envs", type=int, help="episodes simulated in parallel")
     parser.add_argument("--total-env-steps", type=int, help="env steps over all env slots")
-    parser.add_argument("--seed", type=int, help="PRNG seed")
+    seeds = parser.add_mutually_exclusive_group()
+    seeds.add_argument("--seed", type=int, help="PRNG seed")
+    seeds.add_argument("--seeds", type=int, nargs="+", metavar="SEED",
+                       help="train these seeds at once in one vmapped program; each writes "
+                            "a complete run to <run-dir>/seed_<seed>")
     parser.add_argument("--run-dir", type=Path,
-                        help="output dir (default: runs/<config name>-seed<seed>)")
+                        help="output dir (default: runs/<config name>-seed<seed>, or "
+                             "runs/<config name>-seeds with --seeds)")
     parser.add_argument("--resume", action="store_true",
                         help="continue the run in --run-dir from its latest checkpoint")
     parser.add_argument("--set", dest="overrides", action="append", default=[],
@@ -46,18 +51,22 @@ def main(argv: list[str] | None = None) -> int:
             overrides.append(f"{key}={getattr(args, flag)}")
     try:
         config = load_config(args.config, overrides)
-        run_dir = args.run_dir or Path("runs") / f"{args.config.stem}-seed{config.train.seed}"
-        result = run_training(config, run_dir, resume=args.resume, progress=not args.no_progress)
+        default_name = (f"{args.config.stem}-seeds" if args.seeds else
+                        f"{args.config.stem}-seed{config.train.seed}")
+        run_dir = args.run_dir or Path("runs") / default_name
+        result = run_training(config, run_dir, resume=args.resume, progress=not args.no_progress,
+                              seeds=args.seeds)
     except (ConfigError, CheckpointError, RunDirError) as error:
         print(f"train.py: error: {error}", file=sys.stderr)
         return 2
-    row = result.last_row
-    if row:
-        print(f"trained {row['env_steps']} env steps ({row['agent_steps']} agent steps, "
-              f"{row['updates']} updates, {row['episodes']} episodes) in "
+    rows = result.seed_rows or ([result.last_row] if result.last_row else [])
+    for seed, row in zip(args.seeds or [config.train.seed], rows, strict=False):
+        print(f"seed {seed}: trained {row['env_steps']} env steps ({row['agent_steps']} agent "
+              f"steps, {row['updates']} updates, {row['episodes']} episodes) in "
               f"{row['wall_time_s']:.0f} s; last chunk: success {row['success_rate']:.3f} "
-              f"(with exploration noise), return {row['return_mean']:.1f}")
-    else:
+              f"(with exploration noise), greedy {row['greedy_success_rate']:.3f}, return "
+              f"{row['return_mean']:.1f}")
+    if not rows:
         print("the run was already complete; nothing to train")
     print(f"run dir: {result.run_dir}")
     return 0

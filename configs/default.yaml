@@ -5,6 +5,10 @@
 #   leaving the field is never cheaper than losing the target.
 # - a linear critic with rewards scaled by 0.01 (a tanh critic cannot hold +-100).
 # - Adam, a faster noise decay and a noise floor (each env slot sees few episodes).
+# - TD3's stabilisers (twin critics, actor updated every 2nd step, target policy
+#   smoothing), a 2^20 uniform buffer, learning rates decaying to 10%, and the
+#   moving average of the actor (decay 0.999) as the evaluated policy: plain DDPG's
+#   greedy success swung between 42% and 97% from one chunk to the next.
 env:
   num_uavs: 5
   params:
@@ -26,9 +30,15 @@ agent:
   noise_sigma_min: 0.1
   reward_scale: 0.01
   max_grad_norm: 1.0
+  lr_final_fraction: 0.1
+  twin_critics: true
+  policy_delay: 2
+  target_noise_sigma: 0.2
+  target_noise_clip: 0.5
+  policy_average: 0.999
 replay:
   kind: uniform
-  capacity: 262144
+  capacity: 1048576
   batch_size: 256
   alpha: 0.6
   mu: 1.0
@@ -48,5 +58,5 @@ train:
   checkpoint_every_chunks: 10
   seed: 0
   eval_episodes: 2048
-  greedy_eval_episodes: 256
+  greedy_eval_episodes: 1024
   greedy_eval_every_chunks: 1

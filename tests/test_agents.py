@@ -179,3 +179,68 @@ def test_gradient_clipping_bounds_the_update():
     params = {"w": jnp.zeros(2)}
     updates, _ = optimizer.update({"w": jnp.array([3.0, 4.0])}, optimizer.init(params), params)
     np.testing.assert_allclose(updates["w"], [-0.6, -0.8], rtol=1e-6)
+
+
+def _td3_agent(**overrides):
+    config = AgentConfig(critic_output="linear", optimizer="adam", actor_lr=1e-2,
+                         critic_lr=1e-2, **overrides)
+    agent = make_ddpg(config, SCALE)
+    return agent, agent.init(jax.random.key(9), 34)
+
+
+def test_twin_critics_bootstrap_from_the_smaller_target_q():
+    agent, state = _td3_agent(twin_critics=True)
+    assert all(leaf.shape[0] == 2 for leaf in jax.tree.leaves(state.critic_params))
+    batch = _batch(jax.random.key(10))
+    next_action = agent.act(state.target_actor_params, batch.next_obs)
+    both = agent.critic_values(state.target_critic_params, batch.next_obs, next_action)
+    assert both.shape == (2, 32) and not np.allclose(both[0], both[1])
+    expected = batch.reward + 0.99 * (1 - batch.terminated) * jnp.minimum(both[0], both[1])
+    q = agent.q_value(state.critic_params, batch.obs, batch.action)
+    np.testing.assert_allclose(agent.td_errors(state, batch), expected - q, rtol=1e-5,
+                               atol=1e-6)
+    _, td, metrics = agent.update(state, batch, jnp.ones(32))
+    np.testing.assert_allclose(td, expected - q, rtol=1e-5, atol=1e-6)
+    q_both = agent.critic_values(state.critic_params, batch.obs, batch.action)
+    both_losses = jnp.mean((expected - q_both) ** 2, axis=-1).sum()
+    assert float(metrics.critic_loss) == pytest.approx(float(both_losses), rel=1e-5)
+
+
+def test_policy_delay_steps_the_actor_every_d_updates_only():
+    agent, state = _td3_agent(policy_delay=3)
+    update = jax.jit(agent.update)
+    batch, weights = _batch(jax.random.key(11)), jnp.ones(32)
+    changed = []
+    for _ in range(6):
+        new_state, _, metrics = update(state, batch, weights)
+        changed.append(not jax.tree.all(jax.tree.map(jnp.array_equal, new_state.actor_params,
+                                                     state.actor_params)))
+        assert (float(metrics.actor_loss) != 0.0) == changed[-1]
+        assert not jax.tree.all(jax.tree.map(jnp.array_equal, new_state.critic_params,
+                                             state.critic_params))
+        state = new_state
+    assert changed == [True, False, False, True, False, False]
+
+
+def test_target_policy_smoothing_perturbs_the_target_by_clipped_noise():
+    agent, state = _td3_agent(target_noise_sigma=10.0, target_noise_clip=0.1)
+    batch = _batch(jax.random.key(12))
+    clean = agent._target(state, batch)
+    noisy = agent._target(state, batch, jax.random.key(13))
+    assert not np.allclose(clean, noisy)
+    np.testing.assert_array_equal(agent._target(state, batch, jax.random.key(13)), noisy)
+    zero_clip = _td3_agent(target_noise_sigma=10.0, target_noise_clip=0.0)[0]
+    np.testing.assert_array_equal(zero_clip._target(state, batch, jax.random.key(13)), clean)
+    disabled = _td3_agent(target_noise_sigma=0.0)[0]
+    np.testing.assert_array_equal(disabled._target(state, batch, jax.random.key(13)), clean)
+
+
+def test_policy_average_is_a_moving_average_of_the_actor():
+    agent, state = _td3_agent(policy_average=0.9)
+    assert agent.policy_params(state) is state.averaged_actor_params
+    new_state, _, _ = agent.update(state, _batch(jax.random.key(14)), jnp.ones(32))
+    expected = soft_update(state.averaged_actor_params, new_state.actor_params, 0.9)
+    jax.tree.map(lambda a, b: np.testing.assert_allclose(a, b, rtol=1e-6, atol=1e-8),
+                 new_state.averaged_actor_params, expected)
+    plain, plain_state = _td3_agent()
+    assert plain.policy_params(plain_state) is plain_state.actor_params

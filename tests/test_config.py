@@ -15,7 +15,7 @@ from uavdef_jax.config import (
     save_config,
 )
 
-CONFIGS = ("configs/paper.yaml", "configs/default.yaml")
+CONFIGS = ("configs/paper.yaml", "configs/default.yaml", "configs/hard.yaml")
 
 
 @pytest.mark.parametrize("path", CONFIGS)

@@ -254,3 +254,18 @@ def test_curves_report_unusable_metrics(tmp_path):
         curves.plot_training_curves(metrics)
     with pytest.raises(ValueError, match="params/"):
         curves.plot_parameter_stats(metrics)
+
+
+def test_cli_writes_to_out_and_leaves_the_run_dir_alone(run_dir, tmp_path, capsys):
+    run = copy_run(run_dir, tmp_path)
+    out = tmp_path / "elsewhere"
+    code = evaluate.main(["--run-dir", str(run), "--episodes", "4", "--checkpoint", "best",
+                          "--baselines", "--out", str(out)])
+    assert code == 0, capsys.readouterr().err
+    written = json.loads((out / "eval.json").read_text())
+    assert (written["run_dir"], written["policy_dir"], written["out_dir"]) == (
+        str(run), None, str(out))
+    assert json.loads((out / "eval_5uav.json").read_text()) == written
+    for name in ("trajectory_5uav.png", "training_curves.png", "parameter_stats.png"):
+        assert (out / "figures" / name).read_bytes()[:4] == b"\x89PNG"
+    assert not (run / "eval.json").exists() and not (run / "figures").exists()

@@ -201,3 +201,65 @@ def _fake_module(summary_writer):
     module = type(sys)("tensorboardX")
     module.SummaryWriter = summary_writer
     return module
+
+
+def test_seeds_train_in_one_program_and_each_writes_a_complete_run(finished_run, tmp_path):
+    sweep = tmp_path / "sweep"
+    assert train.main(_tiny(sweep) + ["--seeds", "0", "1"]) == 0
+    for seed in (0, 1):
+        run_dir = sweep / f"seed_{seed}"
+        assert (run_dir / "config.yaml").exists()
+        assert sorted(p.name for p in (run_dir / "checkpoints").iterdir()) == ["2", "4"]
+        assert read_meta(resolve_checkpoint(run_dir, "best"))["chunks"] >= 1
+        assert f"seed: {seed}" in (run_dir / "config.yaml").read_text()
+    seed0, seed1 = _rows(sweep / "seed_0"), _rows(sweep / "seed_1")
+    assert len(seed0) == len(seed1) == 4
+    assert [r["return_mean"] for r in seed0] != [r["return_mean"] for r in seed1]
+    alone = _rows(finished_run)  # seed 0 trained alone: the same episodes, up to float error
+    assert [r["episodes"] for r in seed0[:2]] == [r["episodes"] for r in alone[:2]]
+    for vmapped, single in zip(seed0, alone, strict=True):
+        assert float(vmapped["return_mean"]) == pytest.approx(
+            float(single["return_mean"]), rel=0.05, abs=0.5, nan_ok=True)
+    before = (sweep / "seed_1" / "metrics.csv").read_text()
+    assert train.main(_tiny(sweep) + ["--seeds", "0", "1", "--resume"]) == 0
+    assert (sweep / "seed_1" / "metrics.csv").read_text() == before
+
+
+def test_seed_sweep_resumes_from_its_checkpoints(tmp_path):
+    whole, split = tmp_path / "whole", tmp_path / "split"
+    seeds = ["--seeds", "2", "3"]
+    assert train.main(_tiny(whole, chunks=4, every=2) + seeds) == 0
+    assert train.main(_tiny(split, chunks=4, every=2) + seeds) == 0
+    for seed in (2, 3):  # drop the last checkpoint and its rows, as if killed after chunk 2
+        shutil.rmtree(split / f"seed_{seed}" / "checkpoints" / "4")
+    assert train.main(_tiny(split, chunks=4, every=2) + seeds + ["--resume"]) == 0
+    for seed in (2, 3):
+        assert (_learning_columns(_rows(split / f"seed_{seed}"))
+                == _learning_columns(_rows(whole / f"seed_{seed}")))
+
+
+@pytest.mark.parametrize("seeds, message", [
+    (["--seeds", "1", "1"], "distinct seeds"),
+    (["--seeds", "-1"], "distinct seeds"),
+])
+def test_bad_seed_lists_are_refused(tmp_path, capsys, seeds, message):
+    assert train.main(_tiny(tmp_path / "bad") + seeds) == 2
+    assert message in capsys.readouterr().err
+    assert not (tmp_path / "bad").exists()
+
+
+def test_seed_and_seeds_together_are_refused(tmp_path):
+    with pytest.raises(SystemExit) as exit_info:
+        train.main(_tiny(tmp_path / "both") + ["--seed", "1", "--seeds", "2", "3"])
+    assert exit_info.value.code == 2
+
+
+def test_a_sweep_with_seeds_at_different_chunks_is_not_resumed(tmp_path, capsys):
+    sweep = tmp_path / "sweep"
+    seeds = ["--seeds", "0", "1"]
+    assert train.main(_tiny(sweep, chunks=4, every=2) + seeds) == 0
+    shutil.rmtree(sweep / "seed_1" / "checkpoints" / "4")
+    before = (sweep / "seed_0" / "metrics.csv").read_text()
+    assert train.main(_tiny(sweep, chunks=4, every=2) + seeds + ["--resume"]) == 2
+    assert "different chunks" in capsys.readouterr().err
+    assert (sweep / "seed_0" / "metrics.csv").read_text() == before

@@ -54,6 +54,15 @@ class AgentConfig:
     max_grad_norm: global gradient-norm clip (0 disables it).
     lr_final_fraction: both learning rates decay linearly over the run's
         updates to this fraction of their initial value (1: constant).
+    twin_critics: learn two critics and bootstrap from the smaller target Q
+        (clipped double Q, TD3); the actor follows the first critic.
+    policy_delay: critic updates per actor update (1: the paper's, every update).
+    target_noise_sigma / target_noise_clip: std and clip of the Gaussian noise
+        added to the target action in the TD target (target policy smoothing,
+        TD3), in units of the action bounds; 0 disables it.
+    policy_average: decay d of the exponential moving average of the actor
+        that is evaluated and saved as the policy, theta_bar <- d theta_bar +
+        (1 - d) theta after every update (0: the online actor itself).
     """
 
     actor_hidden: tuple[int, ...] = (100, 100, 300, 100, 10)
@@ -71,6 +80,11 @@ class AgentConfig:
     reward_scale: float = 1.0
     max_grad_norm: float = 0.0
     lr_final_fraction: float = 1.0
+    twin_critics: bool = False
+    policy_delay: int = 1
+    target_noise_sigma: float = 0.0
+    target_noise_clip: float = 0.5
+    policy_average: float = 0.0
 
 
 @dataclasses.dataclass(frozen=True)
@@ -175,6 +189,7 @@ SECTIONS = {"env": EnvConfig, "agent": AgentConfig, "replay": ReplayConfig, "tra
 
 _POSITIVE = {
     "agent.actor_lr", "agent.critic_lr", "agent.target_update_period", "agent.reward_scale",
+    "agent.policy_delay",
     "replay.capacity", "replay.batch_size", "replay.mu", "replay.priority_eps",
     "train.num_envs", "train.total_env_steps", "train.steps_per_iteration",
     "train.iterations_per_chunk", "train.checkpoint_every_chunks", "train.eval_episodes",
@@ -183,11 +198,12 @@ _POSITIVE = {
 }
 _NON_NEGATIVE = {
     "agent.noise_sigma_init", "agent.noise_sigma_min", "agent.max_grad_norm", "replay.alpha",
+    "agent.target_noise_sigma", "agent.target_noise_clip",
     "replay.b", "replay.beta_start", "replay.beta_end", "train.updates_per_iteration",
     "train.warmup_env_steps", "train.seed", "train.greedy_eval_episodes",
 }
 _UNIT_INTERVAL = {"agent.gamma", "agent.target_sliding_factor", "agent.noise_decay",
-                  "agent.lr_final_fraction",
+                  "agent.lr_final_fraction", "agent.policy_average",
                   "replay.beta_start", "replay.beta_end"}
 
 

@@ -1,13 +1,17 @@
-"""Evaluate a training run: the greedy learned policy against the baselines, with figures.
+"""Evaluate a trained policy: the greedy learned policy against the baselines, with figures.
 
     python -m uavdef_jax.evaluate --run-dir runs/paper-seed0 --num-uavs 30 --episodes 4096
-        [--checkpoint runs/paper-seed0/checkpoints/40] [--seed 0] [--no-figures]
-        [--baselines intercept pursuit]
+        [--checkpoint runs/paper-seed0/checkpoints/40|best] [--seed 0] [--no-figures]
+        [--baselines intercept pursuit] [--out DIR]
+    python -m uavdef_jax.evaluate --checkpoint pretrained/default-5uav --num-uavs 30
 
-Writes `<run-dir>/eval.json` and a copy `<run-dir>/eval_<N>uav.json` that a
-later evaluation at another swarm size leaves alone, and (unless
-`--no-figures`) `<run-dir>/figures/`: `trajectory_<N>uav.png`,
-`training_curves.png`, `parameter_stats.png`.
+The policy comes from a training run (`--run-dir`, its latest checkpoint unless
+`--checkpoint`) or from a self-contained policy dir written by `uavdef_jax.export`
+(`--checkpoint DIR` alone). Writes `<out>/eval.json` and a copy
+`<out>/eval_<N>uav.json` that a later evaluation at another swarm size leaves
+alone, and (unless `--no-figures`) `<out>/figures/`: `trajectory_<N>uav.png`,
+`training_curves.png`, `parameter_stats.png`. `<out>` is `--out`, by default the
+run dir, or `runs/eval/<policy dir name>` for a policy dir (never the policy dir).
 """
 
 from __future__ import annotations
@@ -18,7 +22,7 @@ import sys
 import time
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -31,6 +35,7 @@ from uavdef_jax.env.params import EnvParams
 from uavdef_jax.evaluation import record_episode, run_episodes, summarize_outcomes
 from uavdef_jax.evaluation.report import format_summary, positive_int, write_json
 from uavdef_jax.training.checkpoint import (
+    BEST,
     CheckpointError,
     read_meta,
     resolve_checkpoint,
@@ -47,6 +52,8 @@ from uavdef_jax.viz.curves import (
 
 EVAL_FILE = "eval.json"
 FIGURES_DIR = "figures"
+POLICY_DIR = "policy"  # in a policy dir (`uavdef_jax.export`): the actor's orbax checkpoint
+EVAL_ROOT = Path("runs") / "eval"  # default outputs of a policy dir: EVAL_ROOT / <its name>
 LEARNED = "learned"
 
 # How the learned policy's 95% interval relates to a baseline's: the verdict and its wording.
@@ -95,6 +102,107 @@ def restore_actor(agent: DDPG, params: EnvParams, path: Path) -> Params:
     return restore_policy(path, template)
 
 
+class LoadedPolicy(NamedTuple):
+    """A trained actor ready to act (`greedy_policy(agent, actor_params)`) and its origin."""
+
+    config: Config  # the config it was trained with
+    agent: DDPG  # the networks of `config.agent`, bound to the trained action bounds
+    actor_params: Params
+    checkpoint: Path  # the orbax checkpoint dir the actor was restored from
+    meta: dict[str, Any]  # that checkpoint's metadata (`chunks`, ...)
+    source: Path  # the run dir or policy dir; its metrics.csv holds the training curves
+
+
+def _load(config: Config, source: Path, path: Path) -> LoadedPolicy:
+    params = config.env.make_params()
+    agent = make_ddpg(config.agent, (params.accel_tangential_max, params.accel_normal_max))
+    actor_params = restore_actor(agent, params, path)
+    return LoadedPolicy(config, agent, actor_params, path, read_meta(path), source)
+
+
+def is_policy_dir(path: str | Path) -> bool:
+    """Whether `path` looks like a policy dir written by `uavdef_jax.export`."""
+    path = Path(path)
+    return (path / CONFIG_FILE).is_file() and (path / POLICY_DIR).is_dir()
+
+
+def load_policy(path: str | Path) -> LoadedPolicy:
+    """The policy of a self-contained policy dir written by `uavdef_jax.export`.
+
+    `path` holds `config.yaml` and `policy/` (an orbax checkpoint with the
+    actor parameters and its metadata). The actor maps observations [..., 34]
+    to actions [..., 2] in units/s^2 at any swarm size.
+
+    Raises:
+        CheckpointError: `path` is not a policy dir, or its policy is partial,
+            corrupt or does not fit its config.
+        ConfigError: its config.yaml is invalid.
+    """
+    path = Path(path)
+    missing = [name for name in (CONFIG_FILE, POLICY_DIR) if not (path / name).exists()]
+    if not path.is_dir() or missing:
+        found = "does not exist" if not path.is_dir() else f"lacks {missing}"
+        raise CheckpointError(f"{str(path)!r} is not a policy dir written by `python -m "
+                              f"uavdef_jax.export` (config.yaml and policy/): it {found}")
+    return _load(load_config(path / CONFIG_FILE), path, path / POLICY_DIR)
+
+
+def load_run_policy(run_dir: str | Path, checkpoint: str | Path | None = None) -> LoadedPolicy:
+    """The policy of a training run: `checkpoint` (a dir, or ``"best"``), by default the latest.
+
+    Raises:
+        RunDirError, ConfigError: no usable run in `run_dir`.
+        CheckpointError: no, partial or incompatible checkpoint.
+    """
+    run_dir = Path(run_dir)
+    return _load(load_run_config(run_dir), run_dir, resolve_checkpoint(run_dir, checkpoint))
+
+
+def load_evaluated_policy(run_dir: str | Path | None,
+                          checkpoint: str | Path | None) -> LoadedPolicy:
+    """What `evaluate_run` evaluates: a run's checkpoint, or a policy dir given alone.
+
+    Raises RunDirError if the two are combined in a way that names no policy;
+    otherwise what `load_policy` or `load_run_policy` raise.
+    """
+    if run_dir is None:
+        if checkpoint is None or str(checkpoint) == BEST:
+            raise RunDirError("no run dir: give --run-dir, or --checkpoint a policy dir written "
+                              "by `python -m uavdef_jax.export`")
+        if (Path(checkpoint) / CONFIG_FILE).is_file() and not is_policy_dir(checkpoint):
+            raise RunDirError(f"{str(checkpoint)!r} is a training run, not a policy dir; pass "
+                              f"it as --run-dir")
+        return load_policy(checkpoint)
+    if checkpoint is not None and is_policy_dir(checkpoint):
+        raise RunDirError(f"checkpoint {str(checkpoint)!r} is a policy dir with its own config; "
+                          f"evaluate it without --run-dir (--out sets where results go)")
+    if is_policy_dir(run_dir):
+        raise RunDirError(f"{str(run_dir)!r} is a policy dir written by `python -m "
+                          f"uavdef_jax.export`, not a run; pass it as --checkpoint")
+    return load_run_policy(run_dir, checkpoint)
+
+
+def output_dir(loaded: LoadedPolicy, out_dir: str | Path | None = None) -> Path:
+    """Where an evaluation of `loaded` writes: `out_dir`, else its run dir or EVAL_ROOT/<name>.
+
+    Raises ValueError if that is inside a policy dir (which stays as exported).
+    """
+    policy_dir = is_policy_dir(loaded.source)
+    if out_dir is None:
+        out_dir = EVAL_ROOT / loaded.source.resolve().name if policy_dir else loaded.source
+    out_dir = Path(out_dir)
+    if policy_dir and out_dir.resolve().is_relative_to(loaded.source.resolve()):
+        raise ValueError(f"output dir {str(out_dir)!r} is inside the policy dir "
+                         f"{str(loaded.source)!r}, which stays as exported; choose another --out")
+    return out_dir
+
+
+def evaluation_keys(seed: int) -> tuple[jax.Array, jax.Array]:
+    """(key of the evaluation episodes, key of the recorded episode) of evaluation seed `seed`."""
+    key_eval, key_plot = jax.random.split(jax.random.key(seed))
+    return key_eval, key_plot
+
+
 def compare(learned: dict, baseline: dict) -> str:
     """A key of `VERDICTS`: "better"/"worse" when the 95% intervals are disjoint."""
     low, high = learned["success_ci95"]
@@ -106,47 +214,52 @@ def compare(learned: dict, baseline: dict) -> str:
     return "overlapping"
 
 
-def evaluate_run(run_dir: str | Path, num_uavs: int | None = None, episodes: int | None = None,
-                 seed: int = 0, checkpoint: str | Path | None = None, figures: bool = True,
-                 baselines: Sequence[str] | None = None) -> dict[str, Any]:
-    """Evaluate a run's greedy policy and the baselines on the same episodes; write eval.json.
+def evaluate_run(run_dir: str | Path | None, num_uavs: int | None = None,
+                 episodes: int | None = None, seed: int = 0,
+                 checkpoint: str | Path | None = None, figures: bool = True,
+                 baselines: Sequence[str] | None = None,
+                 out_dir: str | Path | None = None) -> dict[str, Any]:
+    """Evaluate a greedy policy and the baselines on the same episodes; write eval.json.
 
     Args:
-        run_dir: a dir written by `run_training` (config.yaml, checkpoints/, metrics.csv).
+        run_dir: a dir written by `run_training` (config.yaml, checkpoints/, metrics.csv),
+            or None to evaluate the policy dir `checkpoint`.
         num_uavs: swarm size to evaluate at, 1..64 (default: the trained one).
         episodes: episodes per policy (default: the config's `train.eval_episodes`).
         seed: PRNG seed; every policy plays the episodes drawn from it.
-        checkpoint: a checkpoint dir (default: the run's latest).
+        checkpoint: a checkpoint dir of the run or ``"best"`` (default: the run's
+            latest); without `run_dir`, a policy dir written by `uavdef_jax.export`.
         figures: also write the trajectory, training-curve and parameter figures.
         baselines: names from `POLICIES` to compare with (default: all of them).
+        out_dir: where to write (default: `output_dir`: the run dir, or
+            `EVAL_ROOT/<policy dir name>`; never inside a policy dir).
 
     Returns:
-        The JSON-ready result that was written to `run_dir/eval.json` and
-        `run_dir/eval_<num_uavs>uav.json`: `learned` and `baselines[name]`
+        The JSON-ready result that was written to `out_dir/eval.json` and
+        `out_dir/eval_<num_uavs>uav.json`: `learned` and `baselines[name]`
         summaries (`summarize_outcomes`), `comparison[name]` (a `VERDICTS` key),
         the settings, `files` written and `notes` on anything skipped.
 
     Raises:
-        RunDirError, ConfigError: no usable run in `run_dir`.
-        CheckpointError: no, partial or incompatible checkpoint.
-        ValueError: `num_uavs` outside 1..64, `episodes` < 1 or an unknown baseline.
+        RunDirError, ConfigError: no usable run in `run_dir` and no policy dir.
+        CheckpointError: no, partial or incompatible checkpoint or policy dir.
+        ValueError: `num_uavs` outside 1..64, `episodes` < 1, an unknown baseline
+            or `out_dir` inside a policy dir.
     """
     baseline_policies = {name: get_policy(name) for name in
                          (POLICIES if baselines is None else baselines)}
-    run_dir = Path(run_dir)
-    config = load_run_config(run_dir)
-    episodes = config.train.eval_episodes if episodes is None else episodes
-    if episodes < 1:
+    if episodes is not None and episodes < 1:
         raise ValueError(f"episodes={episodes} must be >= 1")
+    loaded = load_evaluated_policy(run_dir, checkpoint)
+    out_dir = output_dir(loaded, out_dir)
+    config = loaded.config
+    episodes = config.train.eval_episodes if episodes is None else episodes
     params = config.env.make_params(num_uavs)
     num_uavs = params.num_uavs
-    path = resolve_checkpoint(run_dir, checkpoint)
-    meta = read_meta(path)
-    agent = make_ddpg(config.agent, (params.accel_tangential_max, params.accel_normal_max))
-    policy = greedy_policy(agent, restore_actor(agent, params, path))
+    policy = greedy_policy(loaded.agent, loaded.actor_params)
 
     env = UAVDefenseEnv()
-    key_eval, key_plot = jax.random.split(jax.random.key(seed))
+    key_eval, key_plot = evaluation_keys(seed)
     notes = []
     start = time.perf_counter()
     learned = summarize_outcomes(run_episodes(env, policy, params, key_eval, episodes))
@@ -160,9 +273,11 @@ def evaluate_run(run_dir: str | Path, num_uavs: int | None = None, episodes: int
             name: summarize_outcomes(run_episodes(env, baseline, params, key_eval, episodes))
             for name, baseline in baseline_policies.items()}
     result = {
-        "run_dir": str(run_dir),
-        "checkpoint": str(path),
-        "checkpoint_chunks": meta.get("chunks"),
+        "run_dir": None if run_dir is None else str(run_dir),
+        "policy_dir": str(loaded.source) if run_dir is None else None,
+        "out_dir": str(out_dir),
+        "checkpoint": str(loaded.checkpoint),
+        "checkpoint_chunks": loaded.meta.get("chunks"),
         "num_uavs": num_uavs,
         "train_num_uavs": config.env.num_uavs,
         "episodes": episodes,
@@ -175,28 +290,29 @@ def evaluate_run(run_dir: str | Path, num_uavs: int | None = None, episodes: int
         "notes": notes,
     }
     if figures:
-        result["files"] += write_figures(run_dir, env, policy, params, key_plot, notes)
-    eval_path, copy_path = run_dir / EVAL_FILE, run_dir / f"eval_{num_uavs}uav.json"
+        result["files"] += write_figures(out_dir, loaded.source / METRICS_FILE, env, policy,
+                                         params, key_plot, notes)
+    eval_path, copy_path = out_dir / EVAL_FILE, out_dir / f"eval_{num_uavs}uav.json"
     result["files"] += [str(eval_path), str(copy_path)]
     write_json(eval_path, result)
     shutil.copyfile(eval_path, copy_path)
     return result
 
 
-def write_figures(run_dir: Path, env: UAVDefenseEnv, policy: Policy, params: EnvParams,
-                  key: jax.Array, notes: list[str]) -> list[str]:
-    """Write one recorded episode of `policy` and the run's training figures.
+def write_figures(out_dir: Path, metrics_path: Path, env: UAVDefenseEnv, policy: Policy,
+                  params: EnvParams, key: jax.Array, notes: list[str]) -> list[str]:
+    """Write one recorded episode of `policy` and the training figures of `metrics_path`.
 
-    Figures go to `run_dir/figures/`; without a readable metrics.csv the
+    Figures go to `out_dir/figures/`; without a readable metrics.csv the
     training figures are skipped and a note is appended to `notes`.
     Returns the paths written.
     """
-    directory = run_dir / FIGURES_DIR
+    directory = out_dir / FIGURES_DIR
     trajectory = record_episode(env, policy, params, key)
     paths = [plot_trajectory(trajectory, directory / f"trajectory_{params.num_uavs}uav.png",
                              title=f"{LEARNED}, {params.num_uavs} UAVs: ")]
     try:
-        metrics = load_metrics(run_dir / METRICS_FILE)
+        metrics = load_metrics(metrics_path)
     except (OSError, ValueError) as error:
         notes.append(f"training figures skipped: {error}")
     else:
@@ -228,13 +344,18 @@ def format_comparison(result: dict[str, Any]) -> str:
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     """The command line; argparse exits with code 2 on a malformed one."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--run-dir", type=Path, required=True, help="the training run's dir")
+    parser.add_argument("--run-dir", type=Path, default=None,
+                        help="the training run's dir (omit it for a policy dir --checkpoint)")
     parser.add_argument("--num-uavs", type=positive_int, default=None,
                         help="swarm size, 1..64 (default: the trained one)")
     parser.add_argument("--episodes", type=positive_int, default=None,
                         help="episodes per policy (default: the config's train.eval_episodes)")
     parser.add_argument("--checkpoint", type=Path, default=None,
-                        help="a checkpoint dir (default: the run's latest)")
+                        help="a checkpoint dir or 'best' (default: the run's latest), or "
+                             "without --run-dir a policy dir written by uavdef_jax.export")
+    parser.add_argument("--out", type=Path, default=None,
+                        help=f"output dir (default: the run dir; for a policy dir "
+                             f"{EVAL_ROOT}/<its name>)")
     parser.add_argument("--baselines", nargs="*", choices=sorted(POLICIES), default=None,
                         metavar="NAME", help=f"baselines to compare with, of {sorted(POLICIES)} "
                         f"(default: all; none if the flag has no names)")
@@ -249,7 +370,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         result = evaluate_run(args.run_dir, num_uavs=args.num_uavs, episodes=args.episodes,
                               seed=args.seed, checkpoint=args.checkpoint,
-                              figures=not args.no_figures, baselines=args.baselines)
+                              figures=not args.no_figures, baselines=args.baselines,
+                              out_dir=args.out)
     except (ConfigError, CheckpointError, RunDirError, ValueError) as error:
         print(f"error: {error}", file=sys.stderr)
         return 2

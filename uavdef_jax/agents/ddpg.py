@@ -1,8 +1,11 @@
 """DDPG with parameter sharing (MODEL.md): losses, updates and exploration.
 
 Every UAV's transition is its own sample; one actor and one critic serve the
-whole swarm. The pieces are small pure functions so that each can be tested
-against hand-computed values; `make_ddpg` binds them to a config.
+whole swarm. TD3's stabilisers are options of the same learner (`AgentConfig`):
+twin critics with clipped double Q, a delayed actor, target policy smoothing;
+so is a moving average of the actor as the evaluated policy. The pieces are
+small pure functions so that each can be tested against hand-computed values;
+`make_ddpg` binds them to a config.
 """
 
 from __future__ import annotations
@@ -41,6 +44,7 @@ class DDPGState:
     actor_opt_state: optax.OptState
     critic_opt_state: optax.OptState
     update_count: jax.Array  # [] int32, gradient updates done
+    averaged_actor_params: Params  # moving average of the actor (`policy_average`)
 
 
 class UpdateMetrics(NamedTuple):
@@ -116,11 +120,19 @@ class DDPG:
     critic_optimizer: optax.GradientTransformation = struct.field(pytree_node=False)
 
     def init(self, key: jax.Array, obs_dim: int) -> DDPGState:
-        """Fresh networks; targets start equal to (copies of) the eval networks."""
+        """Fresh networks; targets start equal to (copies of) the eval networks.
+
+        With `twin_critics` the critic parameters carry a leading axis of 2.
+        """
         actor_key, critic_key = jax.random.split(key)
         obs = jnp.zeros((obs_dim,), jnp.float32)
+        action = jnp.zeros((2,), jnp.float32)
         actor_params = self.actor.init(actor_key, obs)
-        critic_params = self.critic.init(critic_key, obs, jnp.zeros((2,), jnp.float32))
+        if self.config.twin_critics:
+            critic_params = jax.vmap(self.critic.init, (0, None, None))(
+                jax.random.split(critic_key), obs, action)
+        else:
+            critic_params = self.critic.init(critic_key, obs, action)
         return DDPGState(
             actor_params=actor_params,
             critic_params=critic_params,
@@ -129,56 +141,106 @@ class DDPG:
             actor_opt_state=self.actor_optimizer.init(actor_params),
             critic_opt_state=self.critic_optimizer.init(critic_params),
             update_count=jnp.zeros((), jnp.int32),
+            averaged_actor_params=jax.tree.map(jnp.copy, actor_params),
         )
+
+    def policy_params(self, state: DDPGState) -> Params:
+        """The actor parameters to evaluate and ship: the moving average if enabled."""
+        if self.config.policy_average > 0:
+            return state.averaged_actor_params
+        return state.actor_params
 
     def act(self, actor_params: Params, obs: jax.Array) -> jax.Array:
         """Greedy action [..., 2] in physical units for observations [..., obs_dim]."""
         return self.actor.apply(actor_params, obs)
 
     def q_value(self, critic_params: Params, obs: jax.Array, action: jax.Array) -> jax.Array:
-        """Q(s, a) [...] for a physical action (normalised by the bounds inside)."""
-        return self.critic.apply(critic_params, obs, action / jnp.asarray(self.action_scale))
+        """Q(s, a) [...] for a physical action (normalised by the bounds inside).
+
+        With twin critics this is the first critic's value, the one the actor follows.
+        """
+        return self.critic_values(critic_params, obs, action)[0]
+
+    def critic_values(self, critic_params: Params, obs: jax.Array,
+                      action: jax.Array) -> jax.Array:
+        """Q of every critic [num_critics, ...] (num_critics is 2 with twin critics, else 1)."""
+        normalised = action / jnp.asarray(self.action_scale)
+        if self.config.twin_critics:
+            return jax.vmap(self.critic.apply, (0, None, None))(critic_params, obs, normalised)
+        return self.critic.apply(critic_params, obs, normalised)[None]
 
     def td_errors(self, state: DDPGState, batch: Transition) -> jax.Array:
         """y - Q(s, a) with the current eval critic and the target networks."""
         return self._target(state, batch) - self.q_value(state.critic_params, batch.obs,
                                                          batch.action)
 
-    def _target(self, state: DDPGState, batch: Transition) -> jax.Array:
+    def _target(self, state: DDPGState, batch: Transition,
+                noise_key: jax.Array | None = None) -> jax.Array:
+        """TD target from the (smaller) target Q of the target action.
+
+        With `noise_key` and `target_noise_sigma` > 0 the target action is
+        smoothed by clipped Gaussian noise (TD3).
+        """
         next_action = self.act(state.target_actor_params, batch.next_obs)
-        next_q = self.q_value(state.target_critic_params, batch.next_obs, next_action)
+        sigma = self.config.target_noise_sigma
+        if noise_key is not None and sigma > 0:
+            scale = jnp.asarray(self.action_scale)
+            clip = self.config.target_noise_clip
+            noise = jnp.clip(sigma * jax.random.normal(noise_key, next_action.shape), -clip, clip)
+            next_action = jnp.clip(next_action + noise * scale, -scale, scale)
+        next_q = jnp.min(self.critic_values(state.target_critic_params, batch.next_obs,
+                                            next_action), axis=0)
         return jax.lax.stop_gradient(td_target(batch.reward, batch.terminated, next_q,
                                                self.config.gamma, self.config.reward_scale))
 
-    def critic_loss(self, critic_params, state, batch, weights):
-        """mean(w (y - Q)^2); returns (loss, (td errors, Q))."""
-        q = self.q_value(critic_params, batch.obs, batch.action)
-        loss, td = weighted_squared_td(q, self._target(state, batch), weights)
-        return loss, (td, q)
+    def critic_loss(self, critic_params, state, batch, weights, noise_key=None):
+        """Sum over critics of mean(w (y - Q)^2); returns (loss, (first critic's TD errors, Q))."""
+        target = self._target(state, batch, noise_key)
+        q = self.critic_values(critic_params, batch.obs, batch.action)
+        losses, td = jax.vmap(weighted_squared_td, (0, None, None))(q, target, weights)
+        return jnp.sum(losses), (td[0], q[0])
 
     def actor_loss(self, actor_params, critic_params, obs):
         """-mean Q(s, mu(s)): the deterministic policy gradient."""
         return -jnp.mean(self.q_value(critic_params, obs, self.act(actor_params, obs)))
 
+    def _actor_step(self, state: DDPGState, critic_params: Params, obs: jax.Array):
+        """(actor loss, new actor params, new actor optimiser state)."""
+        actor_loss, actor_grads = jax.value_and_grad(self.actor_loss)(
+            state.actor_params, critic_params, obs)
+        updates, actor_opt_state = self.actor_optimizer.update(
+            actor_grads, state.actor_opt_state, state.actor_params)
+        return actor_loss, optax.apply_updates(state.actor_params, updates), actor_opt_state
+
     def update(
-        self, state: DDPGState, batch: Transition, weights: jax.Array
+        self, state: DDPGState, batch: Transition, weights: jax.Array,
+        noise_key: jax.Array | None = None,
     ) -> tuple[DDPGState, jax.Array, UpdateMetrics]:
         """One gradient step of critic then actor, then the periodic target update.
+
+        With `policy_delay` d > 1 the actor steps only on every d-th update
+        (its loss reads 0 on the others). `noise_key` drives target policy
+        smoothing when it is enabled.
 
         Returns the new state, the TD errors of the batch [B] (for priorities)
         and the update's metrics.
         """
         (critic_loss, (td, q)), critic_grads = jax.value_and_grad(
-            self.critic_loss, has_aux=True)(state.critic_params, state, batch, weights)
+            self.critic_loss, has_aux=True)(state.critic_params, state, batch, weights,
+                                            noise_key)
         updates, critic_opt_state = self.critic_optimizer.update(
             critic_grads, state.critic_opt_state, state.critic_params)
         critic_params = optax.apply_updates(state.critic_params, updates)
 
-        actor_loss, actor_grads = jax.value_and_grad(self.actor_loss)(
-            state.actor_params, critic_params, batch.obs)
-        updates, actor_opt_state = self.actor_optimizer.update(
-            actor_grads, state.actor_opt_state, state.actor_params)
-        actor_params = optax.apply_updates(state.actor_params, updates)
+        if self.config.policy_delay > 1:
+            actor_loss, actor_params, actor_opt_state = jax.lax.cond(
+                state.update_count % self.config.policy_delay == 0,
+                lambda: self._actor_step(state, critic_params, batch.obs),
+                lambda: (jnp.zeros((), jnp.float32), state.actor_params,
+                         state.actor_opt_state))
+        else:
+            actor_loss, actor_params, actor_opt_state = self._actor_step(
+                state, critic_params, batch.obs)
 
         update_count = state.update_count + 1
         refresh = update_count % self.config.target_update_period == 0
@@ -195,6 +257,8 @@ class DDPG:
             actor_opt_state=actor_opt_state,
             critic_opt_state=critic_opt_state,
             update_count=update_count,
+            averaged_actor_params=soft_update(state.averaged_actor_params, actor_params,
+                                              self.config.policy_average),
         )
         return new_state, td, UpdateMetrics(critic_loss, actor_loss, jnp.mean(q))
 

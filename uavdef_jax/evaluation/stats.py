@@ -48,3 +48,36 @@ def summarize_outcomes(outcomes) -> dict:
         for code, name in enumerate(GUIDANCE_NAMES)
     }
     return summary
+
+
+def student_t_975(dof: int) -> float:
+    """The 97.5% quantile of Student's t with `dof` degrees of freedom (two-sided 95%).
+
+    Exact to 3 decimals for dof <= 10; above, the Cornish-Fisher expansion
+    z + (z^3 + z) / (4 dof) + (5 z^5 + 16 z^3 + 3 z) / (96 dof^2), off by < 0.002.
+    """
+    if dof < 1:
+        raise ValueError(f"dof={dof} must be >= 1")
+    exact = {1: 12.706, 2: 4.303, 3: 3.182, 4: 2.776, 5: 2.571, 6: 2.447, 7: 2.365,
+             8: 2.306, 9: 2.262, 10: 2.228}
+    if dof in exact:
+        return exact[dof]
+    z = 1.959964
+    return z + (z**3 + z) / (4 * dof) + (5 * z**5 + 16 * z**3 + 3 * z) / (96 * dof**2)
+
+
+def seed_spread(rates) -> dict:
+    """Mean, std (ddof 1), min, max and the 95% t interval of the mean of per-seed rates.
+
+    The interval treats seeds as the samples: it covers training randomness,
+    not only the finite number of evaluation episodes. One seed has no spread
+    (std 0, interval = the point).
+    """
+    rates = np.asarray(rates, np.float64)
+    if rates.size == 0:
+        raise ValueError("seed_spread needs at least one rate")
+    mean = float(rates.mean())
+    std = float(rates.std(ddof=1)) if rates.size > 1 else 0.0
+    half = student_t_975(rates.size - 1) * std / math.sqrt(rates.size) if rates.size > 1 else 0.0
+    return {"mean": mean, "std": std, "min": float(rates.min()), "max": float(rates.max()),
+            "t_ci95": [max(0.0, mean - half), min(1.0, mean + half)]}

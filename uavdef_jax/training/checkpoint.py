@@ -48,12 +48,17 @@ def _manager(run_dir: Path, create: bool, subdir: str = CHECKPOINT_DIR,
     return ocp.CheckpointManager((run_dir / subdir).absolute(), options=options)
 
 
-def save_checkpoint(run_dir: Path, chunk: int, state: Any, meta: dict[str, Any]) -> None:
-    """Write checkpoint number `chunk` (blocks until it is complete on disk)."""
+def save_checkpoint(run_dir: Path, chunk: int, state: Any, policy_params: Any,
+                    meta: dict[str, Any]) -> None:
+    """Write checkpoint number `chunk` (blocks until it is complete on disk).
+
+    `policy_params` are the actor parameters saved as the ``policy`` item (the
+    online actor, or its moving average).
+    """
     with _manager(run_dir, create=True) as manager:
         manager.save(chunk, args=ocp.args.Composite(
             state=ocp.args.StandardSave(_key_data(state)),
-            policy=ocp.args.StandardSave(state.agent.actor_params),
+            policy=ocp.args.StandardSave(policy_params),
             meta=ocp.args.JsonSave(meta),
         ))
         manager.wait_until_finished()

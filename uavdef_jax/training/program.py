@@ -43,6 +43,7 @@ from uavdef_jax.replay import (
 )
 
 NUM_GUIDANCE_LAWS = 2
+TARGET_NOISE_STREAM = 1  # folded into each update's key for target policy smoothing
 NUM_OUTCOMES = len(OUTCOME_NAMES)
 
 
@@ -186,8 +187,9 @@ class Trainer:
         def one_update(carry, update_key):
             agent_state, replay_state = carry
             sample = self.replay.sample(replay_state, update_key, beta)
-            agent_state, td, metrics = self.agent.update(agent_state, sample.experience,
-                                                         sample.weights)
+            agent_state, td, metrics = self.agent.update(
+                agent_state, sample.experience, sample.weights,
+                jax.random.fold_in(update_key, TARGET_NOISE_STREAM))
             replay_state = self.replay.update_priorities(replay_state, sample.indices,
                                                          jnp.abs(td) + eps)
             return (agent_state, replay_state), metrics

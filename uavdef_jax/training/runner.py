@@ -12,10 +12,12 @@ from __future__ import annotations
 
 import dataclasses
 import time
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 import jax
+import numpy as np
 from tqdm import tqdm
 
 from uavdef_jax.config import Config, config_to_dict, load_config, save_config
@@ -39,8 +41,9 @@ class RunResult:
 
     run_dir: Path
     state: TrainState
-    last_row: dict[str, float]
+    last_row: dict[str, float]  # the (first seed's) last metrics row; {} if nothing ran
     chunks: int
+    seed_rows: list[dict[str, float]] = dataclasses.field(default_factory=list)  # per seed
 
 
 def chunk_sizes(config: Config) -> list[int]:
@@ -69,8 +72,28 @@ def _prepare_run_dir(run_dir: Path, config: Config, resume: bool) -> None:
             run_dir / ckpt.CHECKPOINT_DIR).exists():
         raise RunDirError(f"{str(run_dir)!r} already holds a run; pass --resume to continue "
                           f"it or choose another --run-dir (nothing was overwritten)")
-    run_dir.mkdir(parents=True, exist_ok=True)
-    save_config(config, config_path)
+
+
+@dataclasses.dataclass(frozen=True)
+class Member:
+    """One seed of a run: its config (with that seed) and its own run dir."""
+
+    config: Config
+    run_dir: Path
+
+
+def seed_run_dir(run_dir: Path, seed: int) -> Path:
+    """Where seed `seed` of a multi-seed run writes: `<run_dir>/seed_<seed>`."""
+    return run_dir / f"seed_{seed}"
+
+
+def _members(config: Config, run_dir: Path, seeds: Sequence[int] | None) -> list[Member]:
+    if seeds is None:
+        return [Member(config, run_dir)]
+    if not seeds or len(set(seeds)) != len(seeds) or min(seeds) < 0:
+        raise RunDirError(f"seeds={list(seeds)!r} is invalid: give distinct seeds >= 0")
+    return [Member(dataclasses.replace(config, train=dataclasses.replace(config.train, seed=s)),
+                   seed_run_dir(run_dir, s)) for s in seeds]
 
 
 def _tensorboard_writer(run_dir: Path):
@@ -81,109 +104,191 @@ def _tensorboard_writer(run_dir: Path):
     return SummaryWriter(str(run_dir / "tensorboard"))
 
 
-def _start_state(trainer: Trainer, run_dir: Path, resume: bool, log: MetricsLog):
-    """(state, chunks done, wall time so far, best greedy success): fresh or from a checkpoint."""
-    state = jax.jit(trainer.init)(jax.random.key(trainer.config.train.seed))
+def _stack(trees: Sequence[Any]) -> Any:
+    return jax.tree.map(lambda *leaves: jax.numpy.stack(leaves), *trees)
+
+
+def _unstack(tree: Any, index: int) -> Any:
+    return jax.tree.map(lambda leaf: leaf[index], tree)
+
+
+def _start_member(trainer: Trainer, member: Member, resume: bool) -> tuple[TrainState, dict]:
+    """(state, meta) of one member: fresh, or restored from its latest checkpoint."""
+    state = jax.jit(trainer.init)(jax.random.key(member.config.train.seed))
     if not resume:
-        return state, 0, 0.0, -1.0
-    path = ckpt.latest_checkpoint(run_dir)
+        return state, {"chunks": 0, "wall_time_s": 0.0, "best_greedy_success": -1.0}
+    path = ckpt.latest_checkpoint(member.run_dir)
     if path is None:
-        raise ckpt.CheckpointError(f"--resume: {str(run_dir)!r} holds no complete checkpoint "
-                                   f"yet; start the run again without --resume in a new dir")
-    meta = ckpt.check_compatible(path, trainer.config)
-    state = ckpt.restore_state(path, state)
-    log.truncate(meta["chunks"])
-    return (state, int(meta["chunks"]), float(meta["wall_time_s"]),
-            float(meta["best_greedy_success"]))
+        raise ckpt.CheckpointError(f"--resume: {str(member.run_dir)!r} holds no complete "
+                                   f"checkpoint yet; start the run again without --resume in "
+                                   f"a new dir")
+    meta = ckpt.check_compatible(path, member.config)
+    return ckpt.restore_state(path, state), meta
 
 
-def compile_greedy_eval(trainer: Trainer):
-    """`success_rate(actor_params)` over the config's greedy episodes (fixed seeds)."""
-    config = trainer.config.train
-    key = jax.random.fold_in(jax.random.key(config.seed), GREEDY_EVAL_STREAM)
+def _start_states(trainer: Trainer, members: list[Member], resume: bool,
+                  logs: list[MetricsLog]):
+    """Per-member start states and (chunks done, wall time so far, best greedy successes)."""
+    started = [_start_member(trainer, member, resume) for member in members]
+    chunks = {int(meta["chunks"]) for _, meta in started}
+    if len(chunks) > 1:
+        raise ckpt.CheckpointError(
+            f"--resume: the seeds' latest checkpoints cover different chunks "
+            f"({[str(m.run_dir) for m in members]} -> {[meta['chunks'] for _, meta in started]})"
+            f"; resume each seed alone with train.py --run-dir")
+    done = chunks.pop()
+    if resume:
+        for log in logs:
+            log.truncate(done)
+    return ([state for state, _ in started], done, float(started[0][1]["wall_time_s"]),
+            [float(meta["best_greedy_success"]) for _, meta in started])
 
-    @jax.jit
-    def success_rate(actor_params):
-        outcomes = trainer.greedy_outcomes(actor_params, key, config.greedy_eval_episodes)
+
+def compile_greedy_eval(trainer: Trainer, batched: bool = False):
+    """`success_rate(actor_params, key)` over the config's greedy episodes.
+
+    Every member uses fixed greedy episodes of its own seed (`greedy_eval_key`);
+    `batched` vmaps over members.
+    """
+    num_episodes = trainer.config.train.greedy_eval_episodes
+
+    def success_rate(actor_params, key):
+        outcomes = trainer.greedy_outcomes(actor_params, key, num_episodes)
         return jax.numpy.mean(outcomes == ENEMY_DESTROYED)
 
-    return success_rate
+    return jax.jit(jax.vmap(success_rate) if batched else success_rate)
 
 
-def _greedy_evaluation(success_rate, config: Config, run_dir: Path, chunk: int,
-                       actor_params: Any, best: float) -> tuple[float, float]:
-    """(greedy success after chunk `chunk`, or NaN when not due; best so far).
+def greedy_eval_key(seed: int) -> jax.Array:
+    """Key of a run's fixed greedy evaluation episodes (disjoint from training)."""
+    return jax.random.fold_in(jax.random.key(seed), GREEDY_EVAL_STREAM)
 
-    A new best is saved to `<run_dir>/best_policy`.
-    """
-    if success_rate is None or chunk % config.train.greedy_eval_every_chunks:
-        return float("nan"), best
-    greedy = float(success_rate(actor_params))
-    if greedy > best:
-        best = greedy
-        ckpt.save_best_policy(run_dir, chunk, actor_params,
-                              {"chunks": chunk, "greedy_success_rate": greedy})
-    return greedy, best
+
+def _chunk_runner(trainer: Trainer, batched: bool):
+    """`run(state, num_iterations) -> (state, metrics)`, jitted, state donated."""
+    if not batched:
+        return compile_chunk(trainer)
+    run = jax.vmap(trainer.run_iterations, (0, None))
+    return jax.jit(run, static_argnums=1, donate_argnums=0)
+
+
+def _member_tree(tree: Any, index: int, batched: bool) -> Any:
+    """Member `index`'s part of a (possibly seed-stacked) pytree."""
+    return _unstack(tree, index) if batched else tree
+
+
+def _greedy_rates(greedy_success, trainer: Trainer, state: TrainState, key: jax.Array,
+                  batched: bool, num_members: int) -> np.ndarray:
+    """Greedy success of every member's evaluated policy [num_members] (NaN: not due)."""
+    if greedy_success is None:
+        return np.full(num_members, np.nan)
+    policy_params = jax.vmap(trainer.agent.policy_params) if batched else \
+        trainer.agent.policy_params
+    return np.atleast_1d(np.asarray(greedy_success(policy_params(state.agent), key)))
+
+
+def _log_row(log: MetricsLog, writer: Any, row: dict[str, Any]) -> None:
+    log.append(row)
+    if writer is not None:
+        for name, value in row.items():
+            writer.add_scalar(name, value, row["env_steps"])
+
+
+def _save_checkpoints(trainer: Trainer, members: list[Member], state: TrainState,
+                      batched: bool, chunk: int, wall_time: float, best: list[float]) -> None:
+    for index, member in enumerate(members):
+        member_state = _member_tree(state, index, batched)
+        ckpt.save_checkpoint(member.run_dir, chunk, member_state,
+                             trainer.agent.policy_params(member_state.agent), {
+                                 "chunks": chunk, "wall_time_s": wall_time,
+                                 "best_greedy_success": best[index],
+                                 "config": config_to_dict(member.config),
+                             })
 
 
 def run_training(config: Config, run_dir: str | Path, resume: bool = False,
-                 progress: bool = True) -> RunResult:
-    """Train `config` into `run_dir` (or continue it with `resume=True`)."""
+                 progress: bool = True, seeds: Sequence[int] | None = None) -> RunResult:
+    """Train `config` into `run_dir` (or continue it with `resume=True`).
+
+    With `seeds`, every seed trains at once in one vmapped program and writes a
+    complete single-seed run (config, metrics, checkpoints, best policy) to
+    `<run_dir>/seed_<seed>`; `RunResult.state` then carries a leading seed axis.
+    """
     run_dir = Path(run_dir)
-    _prepare_run_dir(run_dir, config, resume)
+    members = _members(config, run_dir, seeds)
+    batched = seeds is not None
+    for member in members:
+        _prepare_run_dir(member.run_dir, member.config, resume)
+    if not resume:
+        for member in members:
+            member.run_dir.mkdir(parents=True, exist_ok=True)
+            save_config(member.config, member.run_dir / CONFIG_FILE)
     trainer = make_trainer(config)
-    log = MetricsLog(run_dir / METRICS_FILE)
-    state, chunks_done, wall_time, best = _start_state(trainer, run_dir, resume, log)
-    run_chunk = compile_chunk(trainer)
-    greedy_success = compile_greedy_eval(trainer) if config.train.greedy_eval_episodes else None
+    logs = [MetricsLog(member.run_dir / METRICS_FILE) for member in members]
+    states, chunks_done, wall_time, best = _start_states(trainer, members, resume, logs)
+    state = _stack(states) if batched else states[0]
+    run_chunk = _chunk_runner(trainer, batched)
+    keys = [greedy_eval_key(member.config.train.seed) for member in members]
+    greedy_key = _stack(keys) if batched else keys[0]
+    greedy_success = (compile_greedy_eval(trainer, batched)
+                      if config.train.greedy_eval_episodes else None)
     sizes = chunk_sizes(config)
     per_iteration = config.train.num_envs * config.train.steps_per_iteration
     iterations = sum(sizes[:chunks_done])
-    episodes = sum(int(float(r["episodes_in_chunk"])) for r in log.rows())
-    writer = _tensorboard_writer(run_dir)
+    episodes = [sum(int(float(r["episodes_in_chunk"])) for r in log.rows()) for log in logs]
+    writers = [_tensorboard_writer(member.run_dir) for member in members]
     bar = tqdm(total=config.num_iterations * per_iteration, initial=iterations * per_iteration,
                unit="env-step", unit_scale=True, disable=not progress, dynamic_ncols=True)
-    row: dict[str, Any] = {}
+    rows: list[dict[str, Any]] = []
     try:
         for chunk in range(chunks_done + 1, len(sizes) + 1):
             started = time.perf_counter()
             state, metrics = run_chunk(state, sizes[chunk - 1])
-            learning = chunk_row(metrics)  # blocks until the chunk is done
+            metrics = jax.device_get(metrics)  # blocks until the chunk is done
             elapsed = time.perf_counter() - started
-            greedy, best = _greedy_evaluation(greedy_success, config, run_dir, chunk,
-                                              state.agent.actor_params, best)
+            due = chunk % config.train.greedy_eval_every_chunks == 0
+            greedy = (_greedy_rates(greedy_success, trainer, state, greedy_key, batched,
+                                    len(members)) if due else np.full(len(members), np.nan))
             wall_time += time.perf_counter() - started
             iterations += sizes[chunk - 1]
-            episodes += learning["episodes_in_chunk"]
-            row = {
-                "chunk": chunk,
-                "iteration": iterations,
-                "env_steps": iterations * per_iteration,
-                "agent_steps": iterations * per_iteration * config.env.num_uavs,
-                "updates": int(state.agent.update_count),
-                "episodes": episodes,
-                "wall_time_s": wall_time,
-                "env_steps_per_s": sizes[chunk - 1] * per_iteration / elapsed,
-                "updates_per_s": int(metrics.updates.sum()) / elapsed,
-                "greedy_success_rate": greedy,
-                **learning,
-                **parameter_stats(state.agent),
-            }
-            log.append(row)
-            if writer is not None:
-                for name, value in row.items():
-                    writer.add_scalar(name, value, row["env_steps"])
+            rows = []
+            for index, member in enumerate(members):
+                agent = _member_tree(state.agent, index, batched)
+                chunk_metrics = _member_tree(metrics, index, batched)
+                if greedy[index] > best[index]:  # False for NaN
+                    best[index] = float(greedy[index])
+                    ckpt.save_best_policy(member.run_dir, chunk,
+                                          trainer.agent.policy_params(agent),
+                                          {"chunks": chunk, "greedy_success_rate": best[index]})
+                learning = chunk_row(chunk_metrics)
+                episodes[index] += learning["episodes_in_chunk"]
+                rows.append({
+                    "chunk": chunk,
+                    "iteration": iterations,
+                    "env_steps": iterations * per_iteration,
+                    "agent_steps": iterations * per_iteration * config.env.num_uavs,
+                    "updates": int(agent.update_count),
+                    "episodes": episodes[index],
+                    "wall_time_s": wall_time,
+                    "env_steps_per_s": sizes[chunk - 1] * per_iteration / elapsed,
+                    "updates_per_s": int(chunk_metrics.updates.sum()) / elapsed,
+                    "greedy_success_rate": float(greedy[index]),
+                    **learning,
+                    **parameter_stats(agent),
+                })
+                _log_row(logs[index], writers[index], rows[-1])
             bar.update(sizes[chunk - 1] * per_iteration)
-            bar.set_postfix(episodes=episodes, success=f"{row['success_rate']:.3f}",
-                            greedy=f"{greedy:.3f}", ret=f"{row['return_mean']:.1f}",
+            bar.set_postfix(episodes=sum(episodes),
+                            success=f"{np.mean([r['success_rate'] for r in rows]):.3f}",
+                            greedy=f"{np.mean(greedy):.3f}",
+                            ret=f"{np.mean([r['return_mean'] for r in rows]):.1f}",
                             refresh=False)
             if chunk == len(sizes) or chunk % config.train.checkpoint_every_chunks == 0:
-                ckpt.save_checkpoint(run_dir, chunk, state, {
-                    "chunks": chunk, "wall_time_s": wall_time, "best_greedy_success": best,
-                    "config": config_to_dict(config),
-                })
+                _save_checkpoints(trainer, members, state, batched, chunk, wall_time, best)
     finally:
         bar.close()
-        if writer is not None:
-            writer.close()
-    return RunResult(run_dir=run_dir, state=state, last_row=row, chunks=len(sizes))
+        for writer in writers:
+            if writer is not None:
+                writer.close()
+    return RunResult(run_dir=run_dir, state=state, last_row=rows[0] if rows else {},
+                     chunks=len(sizes), seed_rows=rows)

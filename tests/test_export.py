@@ -1,0 +1,218 @@
+"""`python -m uavdef_jax.export` and evaluating its policy dirs without the run."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import shutil
+from pathlib import Path
+
+import jax
+import numpy as np
+import pytest
+
+import uavdef_jax
+from uavdef_jax import evaluate, export
+from uavdef_jax.config import load_config
+from uavdef_jax.training.checkpoint import read_meta
+from uavdef_jax.training.runner import run_training
+from uavdef_jax.viz.curves import load_metrics
+
+DEFAULT = Path(__file__).parents[1] / "configs" / "default.yaml"
+TINY = ["train.num_envs=8", "train.total_env_steps=800", "train.warmup_env_steps=200",
+        "train.iterations_per_chunk=50", "train.checkpoint_every_chunks=1",
+        "train.greedy_eval_episodes=16", "replay.capacity=4096", "replay.batch_size=32"]
+MAX_BYTES = 600_000  # the policy dir is meant to be committed
+
+
+@pytest.fixture(scope="module")
+def run_dir(tmp_path_factory):
+    """A finished 2-chunk run (checkpoints 1 and 2, a best policy) of the default config."""
+    path = tmp_path_factory.mktemp("export") / "run"
+    run_training(load_config(DEFAULT, TINY), path, progress=False)
+    return path
+
+
+@pytest.fixture(scope="module")
+def policy_dir(run_dir, tmp_path_factory):
+    """The run's best policy, exported."""
+    return export.export_policy(run_dir, tmp_path_factory.mktemp("exported") / "tiny-5uav")
+
+
+def tree_digest(path: Path) -> dict[str, str]:
+    """Relative path -> sha256 of every file under `path` (to check it stays untouched)."""
+    return {str(file.relative_to(path)): hashlib.sha256(file.read_bytes()).hexdigest()
+            for file in sorted(path.rglob("*")) if file.is_file()}
+
+
+def test_the_policy_dir_is_small_and_self_contained(run_dir, policy_dir):
+    assert sorted(p.name for p in policy_dir.iterdir()) == ["config.yaml", "metrics.csv",
+                                                            "policy"]
+    for name in ("config.yaml", "metrics.csv"):
+        assert (policy_dir / name).read_bytes() == (run_dir / name).read_bytes()
+    assert 0 < sum(f.stat().st_size for f in policy_dir.rglob("*") if f.is_file()) < MAX_BYTES
+    assert not list(policy_dir.parent.glob(".*"))  # no temporary dir left behind
+    best = evaluate.load_run_policy(run_dir, "best")
+    meta = read_meta(policy_dir / "policy")
+    assert meta == {
+        "source_run_dir": str(run_dir), "source_checkpoint": str(best.checkpoint),
+        "chunks": best.meta["chunks"], "greedy_success_rate": best.meta["greedy_success_rate"],
+        "greedy_eval_episodes": 16, "train_num_uavs": 5}
+
+
+def test_the_exported_policy_acts_as_the_runs_best_policy(run_dir, policy_dir):
+    best = evaluate.load_run_policy(run_dir, "best")
+    loaded = evaluate.load_policy(policy_dir)
+    assert loaded.config == best.config and loaded.source == policy_dir
+    for a, b in zip(jax.tree.leaves(best.actor_params), jax.tree.leaves(loaded.actor_params),
+                    strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    env, params = uavdef_jax.make(num_uavs=30)
+    keys = jax.random.split(jax.random.key(1), 64)
+    obs, _ = jax.vmap(env.reset, (0, None))(keys, params)  # [64, 30, 34]
+    actions = loaded.agent.act(loaded.actor_params, obs)
+    assert actions.shape == (64, 30, 2)
+    np.testing.assert_array_equal(actions, best.agent.act(best.actor_params, obs))
+
+
+def test_a_given_checkpoint_records_the_greedy_success_logged_at_its_chunk(run_dir, tmp_path):
+    out = export.export_policy(run_dir, tmp_path / "chunk1", run_dir / "checkpoints" / "1")
+    meta = read_meta(out / "policy")
+    assert meta["chunks"] == 1
+    assert meta["greedy_success_rate"] == load_metrics(run_dir / "metrics.csv")[
+        "greedy_success_rate"][0]
+    latest = export.export_policy(run_dir, tmp_path / "latest", checkpoint=None)
+    assert read_meta(latest / "policy")["source_checkpoint"] == str(run_dir / "checkpoints" / "2")
+
+
+def test_evaluate_a_policy_dir_without_the_run_writes_to_out(policy_dir, tmp_path, capsys):
+    before = tree_digest(policy_dir)
+    out = tmp_path / "eval"
+    code = evaluate.main(["--checkpoint", str(policy_dir), "--num-uavs", "3", "--episodes", "8",
+                          "--baselines", "intercept", "--out", str(out)])
+    assert code == 0, capsys.readouterr().err
+    written = json.loads((out / "eval.json").read_text())
+    assert json.loads((out / "eval_3uav.json").read_text()) == written
+    assert (written["run_dir"], written["policy_dir"]) == (None, str(policy_dir))
+    assert written["checkpoint"] == str(policy_dir / "policy")
+    assert (written["num_uavs"], written["train_num_uavs"], written["episodes"]) == (3, 5, 8)
+    assert set(written["baselines"]) == {"intercept"} and written["notes"] == []
+    for name in ("trajectory_3uav.png", "training_curves.png", "parameter_stats.png"):
+        assert (out / "figures" / name).read_bytes()[:4] == b"\x89PNG"
+    assert tree_digest(policy_dir) == before
+
+
+def test_evaluate_a_policy_dir_writes_to_runs_eval_by_default(policy_dir, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    result = evaluate.evaluate_run(None, checkpoint=policy_dir, episodes=4, figures=False,
+                                   baselines=[])
+    out = Path("runs") / "eval" / policy_dir.name
+    assert result["out_dir"] == str(out)
+    assert json.loads((out / "eval.json").read_text())["episodes"] == 4
+    assert not (policy_dir / "eval.json").exists()
+
+
+def test_export_refuses_a_non_empty_out_dir_unless_forced(run_dir, tmp_path, capsys):
+    out = tmp_path / "taken"
+    out.mkdir()
+    (out / "notes.txt").write_text("keep me")
+    argv = ["--run-dir", str(run_dir), "--out", str(out)]
+    assert export.main(argv) == 2
+    error = capsys.readouterr().err
+    assert str(out) in error and "not empty" in error and "--force" in error
+    assert [p.name for p in out.iterdir()] == ["notes.txt"]
+    assert export.main([*argv, "--force"]) == 0
+    assert sorted(p.name for p in out.iterdir()) == ["config.yaml", "metrics.csv", "policy"]
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    assert export.main(["--run-dir", str(run_dir), "--out", str(empty)]) == 0
+
+
+def test_a_failed_export_leaves_nothing_behind(run_dir, tmp_path, monkeypatch):
+    def fail(*args):
+        raise OSError("disk full")
+
+    monkeypatch.setattr(export, "save_policy", fail)
+    with pytest.raises(OSError, match="disk full"):
+        export.export_policy(run_dir, tmp_path / "new")
+    assert list(tmp_path.iterdir()) == []
+
+
+def _without(name: str):
+    def damage(run: Path) -> None:
+        path = run / name
+        shutil.rmtree(path) if path.is_dir() else path.unlink()
+
+    return damage
+
+
+@pytest.mark.parametrize(("damage", "argv", "message"), [
+    (None, ["--run-dir", "{tmp}/absent"], "absent' does not exist"),
+    (_without("config.yaml"), [], "config.yaml missing"),
+    (_without("metrics.csv"), [], "no usable metrics.csv"),
+    (_without("best_policy"), [], "holds no best policy"),
+    (None, ["--checkpoint", "{tmp}/nowhere"], "nowhere' does not exist"),
+    (_without("checkpoints/2/policy"), ["--checkpoint", "{run}/checkpoints/2"],
+     "missing item(s) ['policy']"),
+    (None, ["--out", "{run}/.."], "holds the run"),
+    (None, ["--run-dir", "{policy}"], "already an exported policy dir"),
+])
+def test_export_reports_bad_input(run_dir, policy_dir, tmp_path, capsys, damage, argv, message):
+    run = Path(shutil.copytree(run_dir, tmp_path / "run"))
+    if damage is not None:
+        damage(run)
+    values = {"--run-dir": str(run), "--out": str(tmp_path / "out")}
+    extra = [a.format(tmp=tmp_path, run=run, policy=policy_dir) for a in argv]
+    for flag, value in zip(extra[::2], extra[1::2], strict=True):
+        values[flag] = value
+    assert export.main([item for pair in values.items() for item in pair]) == 2
+    assert message in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()
+
+
+def _remove_actor(policy: Path) -> None:
+    shutil.rmtree(policy / "policy" / "policy")
+
+
+def _garble_actor(policy: Path) -> None:
+    (policy / "policy" / "policy" / "_METADATA").write_text("{not json")
+
+
+def _remove_config(policy: Path) -> None:
+    (policy / "config.yaml").unlink()
+
+
+def _bad_config(policy: Path) -> None:
+    (policy / "config.yaml").write_text("agent: {gamma: 7}\n")
+
+
+def _narrow_config(policy: Path) -> None:
+    text = (policy / "config.yaml").read_text()
+    (policy / "config.yaml").write_text(text.replace("- 300\n", "- 30\n", 1))
+
+
+@pytest.mark.parametrize(("damage", "argv", "message"), [
+    (None, [], "no run dir: give --run-dir"),
+    (None, ["--checkpoint", "best"], "no run dir"),
+    (None, ["--checkpoint", "{tmp}"], "is not a policy dir written by"),
+    (None, ["--checkpoint", "{tmp}/absent"], "absent' is not a policy dir"),
+    (None, ["--checkpoint", "{run}"], "is a training run, not a policy dir"),
+    (None, ["--run-dir", "{policy}"], "is a policy dir written by"),
+    (None, ["--run-dir", "{run}", "--checkpoint", "{policy}"], "without --run-dir"),
+    (None, ["--checkpoint", "{policy}", "--out", "{policy}/eval"], "inside the policy dir"),
+    (_remove_config, ["--checkpoint", "{policy}"], "lacks ['config.yaml']"),
+    (_remove_actor, ["--checkpoint", "{policy}"], "missing item(s) ['policy']"),
+    (_garble_actor, ["--checkpoint", "{policy}"], "cannot restore 'policy'"),
+    (_bad_config, ["--checkpoint", "{policy}"], "agent.gamma"),
+    (_narrow_config, ["--checkpoint", "{policy}"], "shape"),
+])
+def test_evaluate_reports_bad_policy_dirs(run_dir, policy_dir, tmp_path, capsys, monkeypatch,
+                                          damage, argv, message):
+    monkeypatch.chdir(tmp_path)  # where a policy dir's default output would go
+    policy = Path(shutil.copytree(policy_dir, tmp_path / "policy"))
+    if damage is not None:
+        damage(policy)
+    extra = [a.format(tmp=tmp_path, run=run_dir, policy=policy) for a in argv]
+    assert evaluate.main([*extra, "--episodes", "4", "--no-figures", "--baselines"]) == 2
+    assert message in capsys.readouterr().err
+    assert not list(tmp_path.rglob("eval*.json"))

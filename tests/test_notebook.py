@@ -1,0 +1,69 @@
+"""`notebooks/quickstart.ipynb` runs top to bottom (tiny budget, outputs in a temp dir)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import nbformat
+import pytest
+from nbclient import NotebookClient
+
+from uavdef_jax.config import load_config
+from uavdef_jax.export import export_policy
+from uavdef_jax.training.runner import run_training
+
+ROOT = Path(__file__).resolve().parents[1]
+NOTEBOOK = ROOT / "notebooks" / "quickstart.ipynb"
+TINY = ["train.num_envs=8", "train.warmup_env_steps=200", "train.iterations_per_chunk=50",
+        "train.greedy_eval_episodes=16", "replay.capacity=4096", "replay.batch_size=32"]
+ENV_STEPS = 800  # two chunks of 50 iterations of 8 envs
+EPISODES = 8
+
+
+def repo_state() -> tuple:
+    """What the notebook would change if it wrote into the repository."""
+    return (sorted(NOTEBOOK.parent.iterdir()), NOTEBOOK.read_bytes(),
+            [path.exists() for path in (ROOT / "runs" / "notebook", ROOT / "pretrained")])
+
+
+def test_the_notebook_is_committed_without_outputs():
+    notebook = nbformat.read(NOTEBOOK, as_version=4)
+    nbformat.validate(notebook)
+    code = [cell for cell in notebook.cells if cell.cell_type == "code"]
+    assert code and all(not c.outputs and c.execution_count is None for c in code)
+
+
+@pytest.mark.slow
+def test_the_notebook_runs_top_to_bottom(tmp_path, monkeypatch):
+    pretrained_run = tmp_path / "pretrained-run"
+    run_training(load_config(ROOT / "configs" / "default.yaml",
+                             [*TINY, f"train.total_env_steps={ENV_STEPS}"]),
+                 pretrained_run, progress=False)
+    pretrained = export_policy(pretrained_run, tmp_path / "default-5uav")
+    out = tmp_path / "notebook"
+    for name, value in [("UAVDEF_NOTEBOOK_ENV_STEPS", ENV_STEPS),
+                        ("UAVDEF_NOTEBOOK_EPISODES", EPISODES),
+                        ("UAVDEF_NOTEBOOK_SET", " ".join(TINY)),
+                        ("UAVDEF_PRETRAINED", pretrained), ("UAVDEF_NOTEBOOK_OUT", out)]:
+        monkeypatch.setenv(name, str(value))
+    untouched = repo_state()
+    notebook = nbformat.read(NOTEBOOK, as_version=4)
+    client = NotebookClient(notebook, timeout=600, kernel_name="python3",
+                            resources={"metadata": {"path": str(NOTEBOOK.parent)}})
+    client.execute()  # raises CellExecutionError with the failing cell's traceback
+
+    outputs = [o for cell in notebook.cells if cell.cell_type == "code" for o in cell.outputs]
+    text = "".join(o.get("text", "") for o in outputs if o.output_type == "stream")
+    assert f"repository {ROOT}" in text
+    for expected in ("policy intercept", "small run, 5 UAVs", "pretrained, 5 UAVs",
+                     "pretrained, 30 UAVs", f"of {EPISODES} |"):
+        assert expected in text, expected
+    images = [o for o in outputs if "image/png" in o.get("data", {})]
+    assert len(images) == 4  # curves of both runs, trajectories at 5 and 30 UAVs
+    assert sorted(p.name for p in (out / "figures").iterdir()) == [
+        "curves_pretrained.png", "curves_small-run.png", "trajectory_30uav.png",
+        "trajectory_5uav.png"]
+    assert (out / "small-run" / "metrics.csv").is_file()
+    assert (out / "small-5uav" / "policy").is_dir()
+    # Nothing was written into the repository.
+    assert repo_state() == untouched
