@@ -297,7 +297,8 @@ def plot_swarm_size(sweep_eval: Mapping[str, Any]) -> Figure:
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
     axes[0, 0].set_ylim(-0.02, 1.02)
-    episodes = sweep_eval.get("episodes", "?")
+    counts = sorted({str(entry.get("episodes", "?")) for _, entry in sizes})
+    episodes = "/".join(counts) if counts else "?"
     fig.suptitle(f"greedy policy vs swarm size ({episodes} episodes per seed and size, "
                  f"checkpoint {sweep_eval.get('checkpoint', '?')})")
     return fig
