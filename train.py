@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+import warnings
 from pathlib import Path
 
 DEFAULT_CONFIG = Path(__file__).parent / "configs" / "default.yaml"
@@ -40,7 +41,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
 
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
-    from uavdef_jax.config import ConfigError, load_config
+    from uavdef_jax.config import ConfigError, LearningBudgetWarning, load_config
     from uavdef_jax.training.checkpoint import CheckpointError
     from uavdef_jax.training.runner import RunDirError, run_training
 
@@ -50,7 +51,15 @@ def main(argv: list[str] | None = None) -> int:
         if getattr(args, flag) is not None:
             overrides.append(f"{key}={getattr(args, flag)}")
     try:
-        config = load_config(args.config, overrides)
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always", LearningBudgetWarning)
+            config = load_config(args.config, overrides)
+        for warning in caught:
+            if issubclass(warning.category, LearningBudgetWarning):
+                print(f"train.py: warning: {warning.message}", file=sys.stderr)
+            else:
+                warnings.showwarning(warning.message, warning.category, warning.filename,
+                                     warning.lineno)
         default_name = (f"{args.config.stem}-seeds" if args.seeds else
                         f"{args.config.stem}-seed{config.train.seed}")
         run_dir = args.run_dir or Path("runs") / default_name

@@ -133,7 +133,7 @@ class Pieces:
 def compile_fused(trainer: Trainer, state: TrainState, iterations: int
                   ) -> tuple[Callable, float]:
     """`run(state) -> (state, metrics)`: `iterations` iterations in one call, state donated."""
-    return _compile(trainer.run_iterations, state, iterations, static_argnums=1,
+    return _compile(trainer.run_iterations, state, iterations, np.int32(0), static_argnums=1,
                     donate_argnums=0)
 
 
@@ -141,14 +141,17 @@ def compile_pieces(trainer: Trainer, state: TrainState) -> Pieces:
     """Compile `Trainer.collect`, `store` and `learn` (and the key split) for `state`."""
     key = state.key
     keys, split_s = _compile(_split_keys, key)
-    collect_args = (state.replace(replay=None), key)
+    collect_args = (state.replace(replay=None), key, np.int32(0))
     collect, collect_s = _compile(trainer.collect, *collect_args, donate_argnums=0)
     _, transitions, _ = jax.eval_shape(trainer.collect, *collect_args)
     store, store_s = _compile(trainer.store, state.agent, state.replay, transitions, key,
                               donate_argnums=1)
 
     def learn_at(agent, replay, key, iteration):
-        return trainer.learn(agent, replay, key, trainer.beta(iteration))
+        rounds = (iteration - trainer.config.warmup_iterations) // (
+            trainer.config.iterations_per_update)
+        first_update = rounds * trainer.config.updates_per_iteration
+        return trainer.learn(agent, replay, key, trainer.beta(iteration), first_update)
 
     learn, learn_s = _compile(learn_at, state.agent, state.replay, key, np.int32(0),
                               donate_argnums=(0, 1))
@@ -163,14 +166,16 @@ def run_unfused(pieces: Pieces, config: Config, state: TrainState, first_iterati
     The loop keeps the iteration count in Python, so it needs no device value to decide
     whether to learn, and never blocks: the caller waits for the returned state.
     """
-    learns = config.train.updates_per_iteration > 0
+    learns = config.updates_per_iteration > 0
     for iteration in range(first_iteration, first_iteration + iterations):
         next_key, collect_key, store_key, learn_key = pieces.keys(state.key)
         replay = state.replay
-        state, transitions, _ = pieces.collect(state.replace(replay=None), collect_key)
+        state, transitions, _ = pieces.collect(state.replace(replay=None), collect_key,
+                                               np.int32(iteration))
         replay = pieces.store(state.agent, replay, transitions, store_key)
         agent = state.agent
-        if learns and iteration >= config.warmup_iterations:
+        since_warmup = iteration - config.warmup_iterations
+        if learns and since_warmup >= 0 and since_warmup % config.iterations_per_update == 0:
             agent, replay, _ = pieces.learn(agent, replay, learn_key, np.int32(iteration))
         state = state.replace(agent=agent, replay=replay, key=next_key)
     return state.replace(iteration=np.int32(first_iteration + iterations))
@@ -196,8 +201,8 @@ def time_pieces(pieces: Pieces, state: TrainState, iterations: int, repeats: int
     ms: dict[str, float] = {}
     _, ms["split"] = chain(lambda k: pieces.keys(k)[0], state.key)
     key = pieces.keys(state.key)[1]  # not a buffer of the (donated) state
-    env, transitions, _ = pieces.collect(state.replace(replay=None), key)
-    env, ms["collect"] = chain(lambda e: pieces.collect(e, key)[0], env)
+    env, transitions, _ = pieces.collect(state.replace(replay=None), key, np.int32(0))
+    env, ms["collect"] = chain(lambda e: pieces.collect(e, key, np.int32(0))[0], env)
     replay, ms["store"] = chain(lambda r: pieces.store(env.agent, r, transitions, key),
                                 state.replay)
     _, ms["learn"] = chain(lambda c: pieces.learn(*c, key, np.int32(0))[:2], (env.agent, replay))
@@ -228,7 +233,7 @@ def bench_size(base_path: Path, user_overrides: list[str], num_envs: int, iterat
     key = jax.random.key(seed)
     fused, fused_compile_s = compile_fused(trainer, init(key), iterations)
     pieces = compile_pieces(trainer, init(key))
-    runs = {"fused": lambda state, first: fused(state)[0],
+    runs = {"fused": lambda state, first: fused(state, np.int32(first))[0],
             "unfused": lambda state, first: run_unfused(pieces, config, state, first,
                                                         iterations)}
     states = {name: init(key) for name in runs}
@@ -243,8 +248,7 @@ def bench_size(base_path: Path, user_overrides: list[str], num_envs: int, iterat
             start = time.perf_counter()
             states[name] = jax.block_until_ready(run(states[name], done + repeat * iterations))
             times[name].append(time.perf_counter() - start)
-    expected = (done + repeats * iterations - config.warmup_iterations) * (
-        config.train.updates_per_iteration)
+    expected = config.updates_before(done + repeats * iterations)
     for name, state in states.items():
         if int(state.agent.update_count) != expected:
             raise RuntimeError(f"{name}: {int(state.agent.update_count)} updates done, "
@@ -252,7 +256,7 @@ def bench_size(base_path: Path, user_overrides: list[str], num_envs: int, iterat
     row: Row = {"num_envs": num_envs, "num_uavs": config.env.num_uavs,
                 "iterations": iterations, "repeats": repeats,
                 "steps_per_iteration": config.train.steps_per_iteration,
-                "updates_per_iteration": config.train.updates_per_iteration,
+                "updates_per_iteration": config.updates_per_iteration,
                 "batch_size": config.replay.batch_size, "capacity": config.replay.capacity,
                 "warmup_iterations": config.warmup_iterations,
                 "warmup_calls": done // iterations, "overrides": [*user_overrides, *overrides],
@@ -262,7 +266,7 @@ def bench_size(base_path: Path, user_overrides: list[str], num_envs: int, iterat
     env_steps = iterations * num_envs * config.train.steps_per_iteration
     for name in runs:
         _rates(row[name], env_steps, config.env.num_uavs,
-               iterations * config.train.updates_per_iteration, iterations)
+               iterations * config.updates_per_iteration, iterations)
     row["ratio_best"] = min(times["unfused"]) / min(times["fused"])
     row["ratio_median"] = statistics.median(times["unfused"]) / statistics.median(times["fused"])
     row["max_abs_actor_param_diff"] = max(

@@ -1,10 +1,14 @@
-# Tuned to learn well and fast on a 2-core CPU (`make train`, about 10 minutes).
-# Departures from configs/paper.yaml, each for a measured reason (see README):
+# Tuned for `python train.py --num-envs 4096` on a 2-core CPU (`make train`, about
+# 10 minutes of training); every unit is independent of num_envs (README, "Training").
+# Departures from configs/paper.yaml, each for a measured reason (docs/tuning.md):
 # - shaping: approach_coef 0 and threat_coef 2 drop the pull to fly straight at
 #   the enemy (it teaches pure pursuit, ~70% success); crash_reward -100 so that
 #   leaving the field is never cheaper than losing the target.
 # - a linear critic with rewards scaled by 0.01 (a tanh critic cannot hold +-100).
-# - Adam, a faster noise decay and a noise floor (each env slot sees few episodes).
+# - Adam; each env slot explores with its own fixed noise scale in [0.05, 0.8] (units
+#   of the action bounds); 3-step returns; LayerNorm in the critic.
+# - the budget as a replay ratio of 0.8: 64 updates of 256 per iteration of 4096 envs
+#   (about 70k updates in all), the number of updates being what the learner needs.
 # - TD3's stabilisers (twin critics, actor updated every 2nd step, target policy
 #   smoothing), a 2^20 uniform buffer, learning rates decaying to 10%, and the
 #   moving average of the actor (decay 0.999) as the evaluated policy: plain DDPG's
@@ -25,9 +29,14 @@ agent:
   gamma: 0.99
   target_sliding_factor: 0.2
   target_update_period: 10
-  noise_sigma_init: 1.5
-  noise_decay: 0.99
-  noise_sigma_min: 0.1
+  noise_sigma_min: 0.05
+  noise_sigma_max: 0.8
+  noise_final_fraction: 1.0
+  n_step: 3
+  critic_layer_norm: true
+  critic_bins: 0
+  critic_v_min: -2.0
+  critic_v_max: 2.0
   reward_scale: 0.01
   max_grad_norm: 1.0
   lr_final_fraction: 0.1
@@ -49,14 +58,14 @@ replay:
   staging: false
   staging_keep_fraction: 0.5
 train:
-  num_envs: 64
+  num_envs: 4096
   total_env_steps: 4480000
   steps_per_iteration: 1
-  updates_per_iteration: 1
+  replay_ratio: 0.8
   warmup_env_steps: 6400
-  iterations_per_chunk: 1000
+  num_chunks: 40
   checkpoint_every_chunks: 10
   seed: 0
   eval_episodes: 2048
-  greedy_eval_episodes: 1024
+  greedy_eval_episodes: 4096
   greedy_eval_every_chunks: 1

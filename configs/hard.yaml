@@ -21,9 +21,14 @@ agent:
   gamma: 0.99
   target_sliding_factor: 0.2
   target_update_period: 10
-  noise_sigma_init: 1.5
-  noise_decay: 0.99
-  noise_sigma_min: 0.1
+  noise_sigma_min: 0.05
+  noise_sigma_max: 0.8
+  noise_final_fraction: 1.0
+  n_step: 3
+  critic_layer_norm: true
+  critic_bins: 0
+  critic_v_min: -2.0
+  critic_v_max: 2.0
   reward_scale: 0.01
   max_grad_norm: 1.0
   lr_final_fraction: 0.1
@@ -45,14 +50,14 @@ replay:
   staging: false
   staging_keep_fraction: 0.5
 train:
-  num_envs: 64
+  num_envs: 4096
   total_env_steps: 4480000
   steps_per_iteration: 1
-  updates_per_iteration: 1
+  replay_ratio: 0.8
   warmup_env_steps: 6400
-  iterations_per_chunk: 1000
+  num_chunks: 40
   checkpoint_every_chunks: 10
   seed: 0
   eval_episodes: 2048
-  greedy_eval_episodes: 1024
+  greedy_eval_episodes: 4096
   greedy_eval_every_chunks: 1

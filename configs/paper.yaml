@@ -14,9 +14,13 @@ agent:
   gamma: 0.99           # not given by the paper
   target_sliding_factor: 0.2
   target_update_period: 10
-  noise_sigma_init: 1.5
-  noise_decay: 0.9995
-  noise_sigma_min: 0.0
+  # The paper's N(0, 1.5^2) in units of the bounds: 1.5 / 2 on a_par (on a_perp, bound 1,
+  # it is 0.75 here where the paper's 1.5 saturates it). The paper's 0.9995^episode per
+  # env slot ends at 0.78 after the ~500 episodes a slot sees in 2M env steps; here that
+  # decay runs on global progress, so it is the same at any num_envs.
+  noise_sigma_min: 0.75
+  noise_sigma_max: 0.75
+  noise_final_fraction: 0.78
   reward_scale: 1.0
   max_grad_norm: 0.0
 replay:
@@ -35,9 +39,9 @@ train:
   num_envs: 64
   total_env_steps: 2000000
   steps_per_iteration: 1
-  updates_per_iteration: 1
+  replay_ratio: 0.8      # one update of 256 per iteration of 64 envs x 5 UAVs
   warmup_env_steps: 10000
-  iterations_per_chunk: 500
+  num_chunks: 40
   checkpoint_every_chunks: 10
   seed: 0
   eval_episodes: 2048

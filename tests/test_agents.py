@@ -10,9 +10,13 @@ import pytest
 from uavdef_jax.agents import (
     Transition,
     add_exploration_noise,
+    average_decay,
+    bin_centres,
+    exploration_scales,
+    hl_gauss_probs,
     make_ddpg,
     make_optimizer,
-    noise_sigma,
+    noise_multiplier,
     soft_update,
     td_target,
     weighted_squared_td,
@@ -22,12 +26,12 @@ from uavdef_jax.config import AgentConfig
 SCALE = (2.0, 1.0)
 
 
-def test_td_target_bootstraps_through_truncation_not_termination():
+def test_td_target_bootstraps_with_the_transition_s_discount():
     reward = jnp.array([1.0, 1.0, -2.0])
-    terminated = jnp.array([0.0, 1.0, 0.0])  # the third is a timeout: not terminated
+    discount = jnp.array([0.9, 0.0, 0.81])  # 1 step; terminated; 2 steps (or a timeout)
     next_q = jnp.array([10.0, 10.0, 4.0])
-    target = td_target(reward, terminated, next_q, gamma=0.9, reward_scale=0.5)
-    np.testing.assert_allclose(target, [0.5 + 9.0, 0.5, -1.0 + 3.6], rtol=1e-6)
+    target = td_target(reward, discount, next_q, reward_scale=0.5)
+    np.testing.assert_allclose(target, [0.5 + 9.0, 0.5, -1.0 + 0.81 * 4.0], rtol=1e-6)
 
 
 def test_weighted_squared_td_by_hand():
@@ -44,20 +48,28 @@ def test_soft_update_is_the_paper_s_sliding_average():
     np.testing.assert_allclose(mixed["w"], [0.2 * 1 + 0.8 * 3, 0.2 * 2 - 0.8 * 2], rtol=1e-6)
 
 
-def test_noise_schedule_decays_per_episode_to_its_floor():
-    episodes = jnp.array([0, 1, 10, 100000])
-    sigma = noise_sigma(episodes, 1.5, 0.9995, 0.0)
-    np.testing.assert_allclose(sigma[:3], 1.5 * 0.9995 ** np.array([0, 1, 10]), rtol=1e-5)
-    assert float(noise_sigma(episodes, 1.5, 0.9, 0.1)[-1]) == pytest.approx(0.1)
+def test_exploration_scales_spread_evenly_over_the_slots():
+    np.testing.assert_allclose(exploration_scales(5, 0.1, 0.5), [0.1, 0.2, 0.3, 0.4, 0.5],
+                               rtol=1e-6)
+    np.testing.assert_allclose(exploration_scales(1, 0.1, 0.5), [0.5])
+    np.testing.assert_allclose(exploration_scales(3, 0.2, 0.2), [0.2, 0.2, 0.2])
 
 
-def test_exploration_noise_is_clipped_to_the_action_bounds():
+def test_noise_multiplier_decays_linearly_over_progress():
+    progress = jnp.array([0.0, 0.25, 1.0, 2.0])
+    np.testing.assert_allclose(noise_multiplier(progress, 0.2), [1.0, 0.8, 0.2, 0.2],
+                               rtol=1e-6)
+    np.testing.assert_allclose(noise_multiplier(progress, 1.0), [1.0] * 4)
+
+
+def test_exploration_noise_is_in_units_of_the_bounds_and_clipped_to_them():
     action = jnp.zeros((4096, 5, 2))
     noisy = add_exploration_noise(jax.random.key(0), action, jnp.full((4096, 5), 3.0), SCALE)
     assert float(jnp.max(jnp.abs(noisy[..., 0]))) == pytest.approx(2.0)
     assert float(jnp.max(jnp.abs(noisy[..., 1]))) == pytest.approx(1.0)
     small = add_exploration_noise(jax.random.key(1), action, jnp.full((4096, 5), 0.1), SCALE)
-    assert float(jnp.std(small)) == pytest.approx(0.1, rel=0.05)
+    assert float(jnp.std(small[..., 0])) == pytest.approx(0.2, rel=0.05)
+    assert float(jnp.std(small[..., 1])) == pytest.approx(0.1, rel=0.05)
 
 
 @pytest.fixture(scope="module")
@@ -108,7 +120,7 @@ def _batch(key, size=32):
         action=jnp.clip(jax.random.normal(k2, (size, 2)), -1, 1),
         reward=jax.random.normal(k3, (size,)),
         next_obs=jax.random.normal(k1, (size, 34)) * 0.5,
-        terminated=(jnp.arange(size) % 3 == 0).astype(jnp.float32),
+        discount=0.99 * (jnp.arange(size) % 3 != 0).astype(jnp.float32),
     )
 
 
@@ -117,7 +129,7 @@ def test_update_critic_loss_matches_hand_computation(paper_agent):
     batch, weights = _batch(jax.random.key(4)), jnp.linspace(0.1, 1.0, 32)
     next_q = agent.q_value(state.target_critic_params, batch.next_obs,
                            agent.act(state.target_actor_params, batch.next_obs))
-    target = batch.reward + 0.99 * (1 - batch.terminated) * next_q
+    target = batch.reward + batch.discount * next_q
     q = agent.q_value(state.critic_params, batch.obs, batch.action)
     _, td, metrics = agent.update(state, batch, weights)
     np.testing.assert_allclose(td, target - q, rtol=1e-5, atol=1e-6)
@@ -171,7 +183,7 @@ def test_learning_rate_decays_linearly_to_its_final_fraction():
     for _ in range(6):
         updates, state = optimizer.update({"w": jnp.ones(())}, state, params)
         steps.append(-float(updates["w"]))
-    np.testing.assert_allclose(steps, [1.0, 0.775, 0.55, 0.325, 0.1, 0.1], rtol=1e-6)
+    np.testing.assert_allclose(steps, [1.0, 0.7, 0.4, 0.1, 0.1, 0.1], rtol=1e-6)
 
 
 def test_gradient_clipping_bounds_the_update():
@@ -195,7 +207,7 @@ def test_twin_critics_bootstrap_from_the_smaller_target_q():
     next_action = agent.act(state.target_actor_params, batch.next_obs)
     both = agent.critic_values(state.target_critic_params, batch.next_obs, next_action)
     assert both.shape == (2, 32) and not np.allclose(both[0], both[1])
-    expected = batch.reward + 0.99 * (1 - batch.terminated) * jnp.minimum(both[0], both[1])
+    expected = batch.reward + batch.discount * jnp.minimum(both[0], both[1])
     q = agent.q_value(state.critic_params, batch.obs, batch.action)
     np.testing.assert_allclose(agent.td_errors(state, batch), expected - q, rtol=1e-5,
                                atol=1e-6)
@@ -235,12 +247,117 @@ def test_target_policy_smoothing_perturbs_the_target_by_clipped_noise():
     np.testing.assert_array_equal(disabled._target(state, batch, jax.random.key(13)), clean)
 
 
+def test_average_decay_forgets_the_initial_weights_early():
+    np.testing.assert_allclose(average_decay(jnp.array([0, 1, 8, 10**6]), 0.999),
+                               [0.1, 2 / 11, 0.5, 0.999], rtol=1e-6)
+    assert float(average_decay(5, 0.0)) == 0.0
+
+
 def test_policy_average_is_a_moving_average_of_the_actor():
     agent, state = _td3_agent(policy_average=0.9)
     assert agent.policy_params(state) is state.averaged_actor_params
-    new_state, _, _ = agent.update(state, _batch(jax.random.key(14)), jnp.ones(32))
+    late = state.replace(update_count=jnp.int32(1000))
+    new_state, _, _ = agent.update(late, _batch(jax.random.key(14)), jnp.ones(32))
     expected = soft_update(state.averaged_actor_params, new_state.actor_params, 0.9)
     jax.tree.map(lambda a, b: np.testing.assert_allclose(a, b, rtol=1e-6, atol=1e-8),
                  new_state.averaged_actor_params, expected)
+    first, _, _ = agent.update(state, _batch(jax.random.key(14)), jnp.ones(32))
+    expected = soft_update(state.averaged_actor_params, first.actor_params, 0.1)
+    jax.tree.map(lambda a, b: np.testing.assert_allclose(a, b, rtol=1e-6, atol=1e-8),
+                 first.averaged_actor_params, expected)
     plain, plain_state = _td3_agent()
     assert plain.policy_params(plain_state) is plain_state.actor_params
+
+
+def test_policy_delay_and_target_refresh_follow_the_given_update_index():
+    agent, state = _td3_agent(policy_delay=2, target_update_period=4)
+    batch, weights = _batch(jax.random.key(15)), jnp.ones(32)
+    odd, _, _ = agent.update(state, batch, weights, update_index=jnp.int32(3))
+    assert jax.tree.all(jax.tree.map(jnp.array_equal, odd.actor_params, state.actor_params))
+    assert not jax.tree.all(jax.tree.map(jnp.array_equal, odd.target_critic_params,
+                                         state.target_critic_params))
+    even, _, _ = agent.update(state, batch, weights, update_index=jnp.int32(4))
+    assert not jax.tree.all(jax.tree.map(jnp.array_equal, even.actor_params, state.actor_params))
+    assert jax.tree.all(jax.tree.map(jnp.array_equal, even.target_critic_params,
+                                     state.target_critic_params))
+
+
+def test_vmapped_update_with_a_shared_index_keeps_real_branches():
+    """Under vmap over seeds, an unbatched index leaves the delay and refresh as `cond`s."""
+    agent, state = _td3_agent(policy_delay=2)
+    states = jax.tree.map(lambda x: jnp.stack([x, x]), state)
+    batch = jax.tree.map(lambda x: jnp.stack([x, x]), _batch(jax.random.key(16)))
+
+    def update(states, index):
+        return jax.vmap(agent.update, (0, 0, None, None, None))(
+            states, batch, jnp.ones(32), None, index)[0]
+
+    shared = str(jax.make_jaxpr(update)(states, jnp.int32(0)))
+    assert shared.count("cond[") == 2
+    per_seed = jax.vmap(agent.update, (0, 0, None, None, 0))
+    batched = str(jax.make_jaxpr(lambda s, i: per_seed(s, batch, jnp.ones(32), None, i)[0])(
+        states, jnp.zeros(2, jnp.int32)))
+    assert batched.count("cond[") < 2  # a batched predicate turns the branches into selects
+
+
+def test_both_learning_rates_reach_their_final_value_with_policy_delay():
+    config = AgentConfig(optimizer="sgd", actor_lr=1.0, critic_lr=1.0, policy_delay=2,
+                         lr_final_fraction=0.1)
+    agent = make_ddpg(config, SCALE, num_updates=8)
+    params = {"w": jnp.zeros(())}
+    for optimizer, steps in ((agent.critic_optimizer, 8), (agent.actor_optimizer, 4)):
+        opt_state = optimizer.init(params)
+        rates = []
+        for _ in range(steps):
+            updates, opt_state = optimizer.update({"w": jnp.ones(())}, opt_state, params)
+            rates.append(-float(updates["w"]))
+        assert rates[-1] == pytest.approx(0.1) and rates[-2] > 0.1 + 1e-3
+
+
+def test_layer_norm_critic_normalises_every_hidden_layer():
+    agent = make_ddpg(AgentConfig(critic_layer_norm=True, critic_output="linear"), SCALE)
+    params = agent.init(jax.random.key(17), 34).critic_params
+    norms = [name for name in params["params"] if name.startswith("LayerNorm")]
+    assert len(norms) == len(AgentConfig().critic_hidden)
+    q = agent.q_value(params, 1e3 * jnp.ones((4, 34)), jnp.ones((4, 2)))
+    assert bool(jnp.all(jnp.isfinite(q))) and float(jnp.max(jnp.abs(q))) < 10.0
+
+
+def test_hl_gauss_labels_are_a_normalised_histogram_centred_on_the_target():
+    probs = hl_gauss_probs(jnp.array([0.3, -1.9, 2.0]), -2.0, 2.0, 40, 0.075)
+    np.testing.assert_allclose(probs.sum(-1), 1.0, rtol=1e-5)
+    mean = probs @ bin_centres(-2.0, 2.0, 40)
+    assert float(mean[0]) == pytest.approx(0.3, abs=1e-3)
+    edges = np.linspace(-2, 2, 41)
+    from math import erf, sqrt
+    cdf = [erf((e - 0.3) / (sqrt(2) * 0.075)) for e in edges]
+    np.testing.assert_allclose(probs[0], np.diff(cdf) / (cdf[-1] - cdf[0]), atol=1e-6)
+    np.testing.assert_allclose(bin_centres(-1.0, 1.0, 4), [-0.75, -0.25, 0.25, 0.75])
+
+
+def test_histogram_critic_loss_is_the_cross_entropy_to_hl_gauss_labels():
+    agent, state = _td3_agent(critic_bins=16, critic_v_min=-1.0, critic_v_max=1.0,
+                              twin_critics=True)
+    batch, weights = _batch(jax.random.key(18)), jnp.linspace(0.5, 1.0, 32)
+    logits = agent.critic_outputs(state.critic_params, batch.obs, batch.action)
+    assert logits.shape == (2, 32, 16)
+    target = agent._target(state, batch)
+    labels = hl_gauss_probs(jnp.clip(target, -1, 1), -1.0, 1.0, 16, 0.75 * 2 / 16)
+    expected = sum(float(jnp.mean(weights * -jnp.sum(labels * jax.nn.log_softmax(c), -1)))
+                   for c in logits)
+    loss, (td, q) = agent.critic_loss(state.critic_params, state, batch, weights)
+    assert float(loss) == pytest.approx(expected, rel=1e-5)
+    q_first = jax.nn.softmax(logits[0]) @ bin_centres(-1.0, 1.0, 16)
+    np.testing.assert_allclose(q, q_first, rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(td, target - q_first, rtol=1e-5, atol=1e-6)
+
+
+def test_histogram_critic_regresses_a_fixed_target():
+    """Cross-entropy steps on one batch move the critic's mean Q to the (bootstrap-free) target."""
+    agent, state = _td3_agent(critic_bins=32, critic_v_min=-2.0, critic_v_max=2.0)
+    batch = _batch(jax.random.key(19))._replace(discount=jnp.zeros(32),
+                                                 reward=jnp.linspace(-1.5, 1.5, 32))
+    update = jax.jit(agent.update)
+    for _ in range(300):
+        state, td, _ = update(state, batch, jnp.ones(32))
+    assert float(jnp.max(jnp.abs(td))) < 0.1

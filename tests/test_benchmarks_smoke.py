@@ -76,7 +76,8 @@ def test_train_benchmark_times_both_modes_and_writes_its_section(tmp_path):
     argv = ["--num-envs", "4", "--iterations", "2", "--repeats", "1", "--out", str(out),
             "--markdown", str(markdown), "--config", str(config), "--set",
             "train.num_envs=4", "replay.capacity=16", "replay.batch_size=8",
-            "agent.actor_hidden=[8]", "agent.critic_hidden=[8]"]
+            "agent.actor_hidden=[8]", "agent.critic_hidden=[8]",
+            "train.replay_ratio=0.4"]  # 4 envs x 5 UAVs x 0.4 / 8: one update per iteration
     assert train_bench.main(argv) == 0
     [row] = json.loads(out.read_text())["rows"]
     assert (row["num_envs"], row["capacity"], row["warmup_iterations"]) == (4, 16, 1)
@@ -121,3 +122,20 @@ def test_replay_benchmark_writes_json_and_its_own_section(tmp_path):
     rerun = markdown.read_text()
     assert rerun.count(replay_bench.MARKERS[0]) == rerun.count(replay_bench.MARKERS[1]) == 1
     assert rerun.startswith("# Benchmarks\n\nKept.\n") and "flashbax not importable" in rerun
+
+
+def test_seeds_benchmark_times_both_index_variants_and_they_agree(tmp_path):
+    from benchmarks import seeds
+
+    markdown = tmp_path / "BENCHMARKS.md"
+    markdown.write_text("# Benchmarks\n")
+    out = tmp_path / "seeds.json"
+    assert seeds.main(["--seeds", "2", "--num-envs", "4", "--iterations", "4", "--repeats", "1",
+                       "--set", "agent.actor_hidden=[16]", "agent.critic_hidden=[16]",
+                       "replay.batch_size=16", "replay.capacity=1024",
+                       "--out", str(out), "--markdown", str(markdown)]) == 0
+    report = json.loads(out.read_text())
+    assert set(report["variants"]) == {"shared index", "per-seed index"}
+    assert report["config"]["updates_per_iteration"] >= 1
+    assert report["max_abs_actor_param_diff"] < 1e-4 and report["speedup_best"] > 0
+    assert "## Seeds in one program" in markdown.read_text()

@@ -20,7 +20,7 @@ from uavdef_jax.viz import curves
 
 PAPER = Path(__file__).parents[1] / "configs" / "paper.yaml"
 TINY = ["train.num_envs=8", "train.total_env_steps=800", "train.warmup_env_steps=200",
-        "train.iterations_per_chunk=50", "train.checkpoint_every_chunks=1",
+        "train.num_chunks=2", "train.checkpoint_every_chunks=1",
         "replay.capacity=4096", "replay.batch_size=32"]
 EPISODES = 32
 BASELINES = {"random", "pursuit", "intercept"}

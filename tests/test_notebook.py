@@ -14,7 +14,7 @@ from uavdef_jax.training.runner import run_training
 
 ROOT = Path(__file__).resolve().parents[1]
 NOTEBOOK = ROOT / "notebooks" / "quickstart.ipynb"
-TINY = ["train.num_envs=8", "train.warmup_env_steps=200", "train.iterations_per_chunk=50",
+TINY = ["train.num_envs=8", "train.warmup_env_steps=200", "train.num_chunks=2",
         "train.greedy_eval_episodes=16", "replay.capacity=4096", "replay.batch_size=32"]
 ENV_STEPS = 800  # two chunks of 50 iterations of 8 envs
 EPISODES = 8

@@ -16,7 +16,7 @@ from uavdef_jax.training.runner import run_training
 
 DEFAULT = Path(__file__).parents[1] / "configs" / "default.yaml"
 TINY = ["train.num_envs=8", "train.total_env_steps=400", "train.warmup_env_steps=80",
-        "train.iterations_per_chunk=25", "train.greedy_eval_episodes=8",
+        "train.num_chunks=2", "train.greedy_eval_episodes=8",
         "agent.actor_hidden=[16, 16]", "agent.critic_hidden=[16, 16]",
         "replay.capacity=1024", "replay.batch_size=16"]
 

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import contextlib
 import csv
+import io
 import os
 import shutil
 import signal
@@ -29,7 +31,7 @@ TINY = [
 def _tiny(run_dir, chunks=4, iterations_per_chunk=25, every=2):
     return TINY + [
         "--run-dir", str(run_dir), "--total-env-steps", str(8 * chunks * iterations_per_chunk),
-        "--set", f"train.iterations_per_chunk={iterations_per_chunk}",
+        "--set", f"train.num_chunks={chunks}",
         "--set", f"train.checkpoint_every_chunks={every}",
     ]
 
@@ -44,13 +46,27 @@ def _learning_columns(rows):
 
 
 @pytest.fixture(scope="module")
-def finished_run(tmp_path_factory):
+def finished_run_and_stderr(tmp_path_factory):
     run_dir = tmp_path_factory.mktemp("runs") / "tiny"
-    assert train.main(_tiny(run_dir)) == 0
-    return run_dir
+    stderr = io.StringIO()
+    with contextlib.redirect_stderr(stderr):
+        assert train.main(_tiny(run_dir)) == 0
+    return run_dir, stderr.getvalue()
 
 
-def test_a_run_writes_config_metrics_and_checkpoints(finished_run, capsys):
+@pytest.fixture(scope="module")
+def finished_run(finished_run_and_stderr):
+    return finished_run_and_stderr[0]
+
+
+def test_a_budget_too_small_to_learn_is_warned_about_on_the_command_line(
+        finished_run_and_stderr):
+    _, stderr = finished_run_and_stderr
+    assert "train.py: warning: the run does only" in stderr
+    assert "raise train.replay_ratio" in stderr
+
+
+def test_a_run_writes_config_metrics_and_checkpoints(finished_run):
     rows = _rows(finished_run)
     assert len(rows) == 4 and [int(r["chunk"]) for r in rows] == [1, 2, 3, 4]
     for column in ("env_steps", "episodes", "return_mean", "success_rate",
@@ -79,6 +95,19 @@ def test_uniform_replay_runs_checkpoint_and_resume(tmp_path):
     assert train.main(args) == 0
     assert sorted(p.name for p in (run_dir / "checkpoints").iterdir()) == ["1", "2"]
     assert train.main(args + ["--resume"]) == 0
+
+
+def test_a_run_with_the_new_learner_options_resumes_exactly(tmp_path):
+    """The n-step window, the histogram critic and LayerNorm survive a checkpoint."""
+    options = ["--set", "agent.n_step=3", "--set", "agent.critic_bins=11",
+               "--set", "agent.critic_output=linear", "--set", "agent.critic_layer_norm=true",
+               "--set", "agent.noise_final_fraction=0.5", "--set", "agent.noise_sigma_min=0.1"]
+    whole, split = tmp_path / "whole", tmp_path / "split"
+    assert train.main(_tiny(whole, chunks=4, every=2) + options) == 0
+    assert train.main(_tiny(split, chunks=4, every=2) + options) == 0
+    shutil.rmtree(split / "checkpoints" / "4")  # as if killed after chunk 2's checkpoint
+    assert train.main(_tiny(split, chunks=4, every=2) + options + ["--resume"]) == 0
+    assert _learning_columns(_rows(split)) == _learning_columns(_rows(whole))
 
 
 def test_resuming_a_finished_run_changes_nothing(finished_run, capsys):

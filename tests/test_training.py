@@ -19,7 +19,7 @@ TINY = {
     "agent": {"actor_hidden": [32, 32], "critic_hidden": [32, 32]},
     "replay": {"capacity": 4096, "batch_size": 32, "staging": True, "staging_keep_fraction": 0.5},
     "train": {"num_envs": 8, "total_env_steps": 8 * 120, "warmup_env_steps": 8 * 10,
-              "steps_per_iteration": 2, "updates_per_iteration": 2},
+              "steps_per_iteration": 2, "replay_ratio": 0.8},  # 80 agent steps -> 2 updates of 32
 }
 
 
@@ -99,7 +99,7 @@ def _bandit_batch(key, size):
     obs = jax.random.normal(obs_key, (size, 34))
     action = jax.random.uniform(action_key, (size, 2), minval=-1, maxval=1) * jnp.array(SCALE)
     return Transition(obs=obs, action=action, reward=_bandit_reward(obs, action),
-                      next_obs=obs, terminated=jnp.ones(size))
+                      next_obs=obs, discount=jnp.zeros(size))
 
 
 def _best_action(obs):
@@ -153,12 +153,52 @@ def test_collected_transitions_chain_and_end_at_the_pre_reset_observation():
     config = _config(train={"steps_per_iteration": 80, "total_env_steps": 8 * 160})
     trainer = make_trainer(config)
     state = trainer.init(jax.random.key(4))
-    _, transitions, (episodes, *_) = jax.jit(trainer.collect)(state, jax.random.key(5))
+    _, transitions, (episodes, *_) = jax.jit(trainer.collect)(state, jax.random.key(5),
+                                                              jnp.int32(0))
     obs, next_obs = np.asarray(transitions.obs), np.asarray(transitions.next_obs)
     assert obs.shape == (80, 8, 5, 34) and transitions.action.shape == (80, 8, 5, 2)
     chained = np.all(next_obs[:-1] == obs[1:], axis=(2, 3))  # [T - 1, E]
-    ended = np.asarray(transitions.terminated)[:-1, :, 0] > 0
+    ended = np.asarray(transitions.discount)[:-1, :, 0] == 0
     assert int(episodes) > 0 and ended.any()
     assert np.all(chained[~ended]) and not np.any(chained[ended])
     bound = np.array(SCALE)
     assert np.all(np.abs(np.asarray(transitions.action)) <= bound)
+
+
+def test_an_update_every_few_iterations_when_the_ratio_asks_for_less_than_one():
+    config = _config(train={"replay_ratio": 0.1})  # 80 agent steps * 0.1 / 32 = 1/4 update
+    assert (config.updates_per_iteration, config.iterations_per_update) == (1, 4)
+    state, metrics = jax.jit(make_train(config))(jax.random.key(6))
+    updates = np.asarray(metrics.updates)
+    assert np.array_equal(np.flatnonzero(updates), np.arange(5, 60, 4))
+    assert int(state.agent.update_count) == config.num_updates == 14
+    assert config.effective_replay_ratio == pytest.approx(0.1)
+
+
+def test_n_step_transitions_in_the_program_sum_the_rewards_ahead():
+    config = _config(agent={"n_step": 3, "gamma": 0.5},
+                     train={"steps_per_iteration": 40, "total_env_steps": 8 * 80})
+    trainer = make_trainer(config)
+    state = trainer.init(jax.random.key(7))
+    collect = jax.jit(trainer.collect)
+    state, one = collect(state, jax.random.key(8), jnp.int32(0))[:2]
+    state, two = collect(state, jax.random.key(9), jnp.int32(1))[:2]
+    reward = np.concatenate([one.reward, two.reward])  # [80, E, N]: the n-step returns
+    obs = np.concatenate([one.obs, two.obs])
+    discount = np.concatenate([one.discount, two.discount])
+    ongoing = discount[2:] == 0.125  # three steps, no episode end in between
+    assert ongoing.mean() > 0.5 and set(np.unique(discount)) <= {0.0, 0.5, 0.25, 0.125}
+    single = make_trainer(_config(agent={"gamma": 0.5},
+                                  train={"steps_per_iteration": 40,
+                                         "total_env_steps": 8 * 80}))
+    fresh = single.init(jax.random.key(7))
+    s1, a = jax.jit(single.collect)(fresh, jax.random.key(8), jnp.int32(0))[:2]
+    b = jax.jit(single.collect)(s1, jax.random.key(9), jnp.int32(1))[1]
+    r1 = np.concatenate([a.reward, b.reward])  # the same episodes, 1-step rewards
+    # The first n - 1 = 2 cycles store 1-step transitions; cycle c >= 2 stores the one of c - 2.
+    obs1 = np.concatenate([a.obs, b.obs])
+    np.testing.assert_array_equal(obs[:2], obs1[:2])
+    np.testing.assert_array_equal(discount[:2], np.concatenate([a.discount, b.discount])[:2])
+    np.testing.assert_array_equal(obs[2:], obs1[:-2])
+    expected = r1[:-2] + 0.5 * r1[1:-1] + 0.25 * r1[2:]
+    np.testing.assert_allclose(reward[2:][ongoing], expected[ongoing], rtol=1e-5, atol=1e-6)

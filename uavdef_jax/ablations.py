@@ -44,6 +44,11 @@ VARIANTS: dict[str, tuple[str, tuple[str, ...]]] = {
     "egocentric_obs": ("egocentric observation instead of the paper's absolute one",
                        ("env.params.observation_mode=egocentric",)),
     "rmsprop": ("the paper's RMSProp instead of Adam", ("agent.optimizer=rmsprop",)),
+    "one_step_returns": ("1-step TD targets instead of 3-step", ("agent.n_step=1",)),
+    "no_layer_norm": ("no LayerNorm in the critic", ("agent.critic_layer_norm=false",)),
+    "one_noise_scale": ("every env slot explores with the mean scale 0.425 instead of its own "
+                        "in [0.05, 0.8]",
+                        ("agent.noise_sigma_min=0.425", "agent.noise_sigma_max=0.425")),
     "plain_ddpg": ("plain DDPG: one critic, actor every update, no target smoothing, "
                    "no policy average",
                    ("agent.twin_critics=false", "agent.policy_delay=1",

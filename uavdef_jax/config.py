@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import typing
+import warnings
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any, Literal
@@ -23,6 +24,19 @@ from uavdef_jax.env.params import EnvParams
 
 class ConfigError(ValueError):
     """A config file, key or value is invalid; the message names it."""
+
+
+class LearningBudgetWarning(UserWarning):
+    """A valid config whose learning budget is unlikely to learn; the message names the fix."""
+
+
+# No run in docs/tuning.md passed 61% greedy success within its first 2400 updates (the
+# pursuit heuristic wins 70%): a run with fewer updates than this cannot learn the task.
+MIN_UPDATES = 2000
+# The evaluated policy average should span at most this fraction of the run's updates.
+MAX_AVERAGE_SPAN = 0.25
+# How far the replay ratio that runs may be from the one asked for, relatively.
+REPLAY_RATIO_TOLERANCE = 0.25
 
 
 @dataclasses.dataclass(frozen=True)
@@ -47,9 +61,22 @@ class AgentConfig:
     gamma: discount per 0.1 s cycle.
     target_sliding_factor: k in theta_T <- k theta_T + (1 - k) theta_E.
     target_update_period: gradient updates between two target updates.
-    noise_sigma_init / noise_decay / noise_sigma_min: exploration noise std in
-        action units, sigma = max(init * decay^episode, min), where `episode`
-        counts the episodes of that env slot.
+    noise_sigma_min / noise_sigma_max: exploration noise std, in units of the
+        action bounds: env slot e of E explores with its own fixed scale, spread
+        evenly over [min, max] (slot 0 at min, slot E-1 at max; max alone with
+        one slot), so every number of slots sees the same mix of scales.
+    noise_final_fraction: every slot's scale decays linearly over training
+        (global progress, the fraction of the run's env steps done) to this
+        fraction of itself (1: constant).
+    n_step: the TD target bootstraps after n env steps, summing the n
+        discounted rewards between; it stops at the episode's end (no
+        bootstrap after a termination, a bootstrap from the pre-reset
+        observation after a timeout).
+    critic_layer_norm: LayerNorm before every hidden ReLU of the critic.
+    critic_bins / critic_v_min / critic_v_max: with critic_bins > 0 the critic
+        is a histogram over Q on [v_min, v_max] (in scaled-reward units) trained
+        by cross-entropy to HL-Gauss labels of the TD target (a distributional
+        critic by classification); 0: regression on Q.
     reward_scale: rewards are multiplied by this in the TD target.
     max_grad_norm: global gradient-norm clip (0 disables it).
     lr_final_fraction: both learning rates decay linearly over the run's
@@ -61,8 +88,10 @@ class AgentConfig:
         added to the target action in the TD target (target policy smoothing,
         TD3), in units of the action bounds; 0 disables it.
     policy_average: decay d of the exponential moving average of the actor
-        that is evaluated and saved as the policy, theta_bar <- d theta_bar +
-        (1 - d) theta after every update (0: the online actor itself).
+        that is evaluated and saved as the policy, theta_bar <- d_t theta_bar +
+        (1 - d_t) theta after update t, with d_t = min(d, (1 + t) / (10 + t))
+        so that the random initial weights are forgotten early (0: the online
+        actor itself).
     """
 
     actor_hidden: tuple[int, ...] = (100, 100, 300, 100, 10)
@@ -74,9 +103,14 @@ class AgentConfig:
     gamma: float = 0.99
     target_sliding_factor: float = 0.2
     target_update_period: int = 10
-    noise_sigma_init: float = 1.5
-    noise_decay: float = 0.9995
-    noise_sigma_min: float = 0.0
+    noise_sigma_min: float = 0.75
+    noise_sigma_max: float = 0.75
+    noise_final_fraction: float = 0.78
+    n_step: int = 1
+    critic_layer_norm: bool = False
+    critic_bins: int = 0
+    critic_v_min: float = -2.0
+    critic_v_max: float = 2.0
     reward_scale: float = 1.0
     max_grad_norm: float = 0.0
     lr_final_fraction: float = 1.0
@@ -121,9 +155,14 @@ class TrainConfig:
     num_envs: episodes simulated in parallel.
     total_env_steps: env steps summed over all env slots (each holds num_uavs agents).
     steps_per_iteration: env steps per slot collected before each round of updates.
-    updates_per_iteration: gradient updates per iteration.
+    replay_ratio: the learning budget, gradient samples (updates x
+        replay.batch_size) per agent step collected once learning has started
+        (0: no learning). It fixes the run's number of updates whatever
+        `num_envs`: an iteration does `updates_per_iteration` updates, or one
+        update every `iterations_per_update` iterations (see `Config`).
     warmup_env_steps: env steps collected before the first update.
-    iterations_per_chunk: iterations per compiled call of the CLI runner (one metrics row).
+    num_chunks: compiled calls of the CLI runner the run is split into, each writing one
+        metrics row (and a greedy evaluation); ceil(iterations / num_chunks) iterations each.
     checkpoint_every_chunks: a checkpoint every this many chunks (and at the end).
     seed: the run's PRNG seed.
     eval_episodes: greedy episodes of the evaluation that follows `make train`.
@@ -136,9 +175,9 @@ class TrainConfig:
     num_envs: int = 64
     total_env_steps: int = 1_000_000
     steps_per_iteration: int = 1
-    updates_per_iteration: int = 1
+    replay_ratio: float = 0.8
     warmup_env_steps: int = 10_000
-    iterations_per_chunk: int = 100
+    num_chunks: int = 40
     checkpoint_every_chunks: int = 10
     seed: int = 0
     eval_episodes: int = 2048
@@ -161,16 +200,53 @@ class Config:
         return self.train.total_env_steps // (self.train.num_envs * self.train.steps_per_iteration)
 
     @property
-    def num_updates(self) -> int:
-        """Gradient updates of the whole run (after the warm-up)."""
-        learning = max(self.num_iterations - self.warmup_iterations, 0)
-        return learning * self.train.updates_per_iteration
-
-    @property
     def warmup_iterations(self) -> int:
         """Iterations that only collect, before the first gradient update."""
         per_iteration = self.train.num_envs * self.train.steps_per_iteration
         return -(-self.train.warmup_env_steps // per_iteration)
+
+    @property
+    def updates_per_round(self) -> float:
+        """Gradient updates per iteration that `replay_ratio` asks for (may be < 1)."""
+        return (self.train.replay_ratio * self.transitions_per_iteration
+                / self.replay.batch_size)
+
+    @property
+    def updates_per_iteration(self) -> int:
+        """Updates in an iteration that learns: round(updates_per_round), at least 1 (0 if none)."""
+        if self.train.replay_ratio == 0:
+            return 0
+        return max(round(self.updates_per_round), 1)
+
+    @property
+    def iterations_per_update(self) -> int:
+        """Iterations between two learning iterations: 1, or round(1 / updates_per_round)."""
+        wanted = self.updates_per_round
+        if wanted == 0 or wanted >= 1:
+            return 1
+        return round(1 / wanted)
+
+    @property
+    def learning_iterations(self) -> int:
+        """Iterations that run updates: every `iterations_per_update`-th after the warm-up."""
+        learning = max(self.num_iterations - self.warmup_iterations, 0)
+        return -(-learning // self.iterations_per_update)
+
+    @property
+    def num_updates(self) -> int:
+        """Gradient updates of the whole run (after the warm-up)."""
+        return self.learning_iterations * self.updates_per_iteration
+
+    def updates_before(self, iteration: int) -> int:
+        """Gradient updates done before iteration `iteration` (0-based) starts."""
+        learned = max(min(iteration, self.num_iterations) - self.warmup_iterations, 0)
+        return -(-learned // self.iterations_per_update) * self.updates_per_iteration
+
+    @property
+    def effective_replay_ratio(self) -> float:
+        """Gradient samples per agent step collected after the warm-up, as run."""
+        return (self.updates_per_iteration * self.replay.batch_size
+                / (self.iterations_per_update * self.transitions_per_iteration))
 
     @property
     def transitions_per_iteration(self) -> int:
@@ -189,20 +265,21 @@ SECTIONS = {"env": EnvConfig, "agent": AgentConfig, "replay": ReplayConfig, "tra
 
 _POSITIVE = {
     "agent.actor_lr", "agent.critic_lr", "agent.target_update_period", "agent.reward_scale",
-    "agent.policy_delay",
+    "agent.policy_delay", "agent.n_step",
     "replay.capacity", "replay.batch_size", "replay.mu", "replay.priority_eps",
     "train.num_envs", "train.total_env_steps", "train.steps_per_iteration",
-    "train.iterations_per_chunk", "train.checkpoint_every_chunks", "train.eval_episodes",
+    "train.num_chunks", "train.checkpoint_every_chunks", "train.eval_episodes",
     "train.greedy_eval_every_chunks",
     "env.num_uavs",
 }
 _NON_NEGATIVE = {
-    "agent.noise_sigma_init", "agent.noise_sigma_min", "agent.max_grad_norm", "replay.alpha",
+    "agent.noise_sigma_max", "agent.noise_sigma_min", "agent.critic_bins",
+    "agent.max_grad_norm", "replay.alpha",
     "agent.target_noise_sigma", "agent.target_noise_clip",
-    "replay.b", "replay.beta_start", "replay.beta_end", "train.updates_per_iteration",
+    "replay.b", "replay.beta_start", "replay.beta_end", "train.replay_ratio",
     "train.warmup_env_steps", "train.seed", "train.greedy_eval_episodes",
 }
-_UNIT_INTERVAL = {"agent.gamma", "agent.target_sliding_factor", "agent.noise_decay",
+_UNIT_INTERVAL = {"agent.gamma", "agent.target_sliding_factor", "agent.noise_final_fraction",
                   "agent.lr_final_fraction", "agent.policy_average",
                   "replay.beta_start", "replay.beta_end"}
 
@@ -297,22 +374,63 @@ def _check_consistency(config: Config) -> Config:
             f"train.total_env_steps={config.train.total_env_steps} is invalid: it must be at "
             f"least num_envs * steps_per_iteration = "
             f"{config.train.num_envs * config.train.steps_per_iteration}")
-    if config.warmup_iterations >= config.num_iterations and config.train.updates_per_iteration:
+    if config.warmup_iterations >= config.num_iterations and config.train.replay_ratio:
         raise ConfigError(
             f"train.warmup_env_steps={config.train.warmup_env_steps} is invalid: it leaves no "
             f"env steps for learning (total_env_steps={config.train.total_env_steps})")
+    agent = config.agent
+    if agent.critic_bins == 1:
+        raise ConfigError("agent.critic_bins=1 is invalid: use 0 (regression) or at least 2")
+    if agent.critic_bins and agent.critic_v_min >= agent.critic_v_max:
+        raise ConfigError(f"agent.critic_v_min={agent.critic_v_min} is invalid: it must be "
+                          f"below agent.critic_v_max={agent.critic_v_max}")
+    if agent.critic_bins and agent.critic_output == "tanh":
+        raise ConfigError("agent.critic_output=tanh is invalid with agent.critic_bins > 0: "
+                          "a histogram critic has no output squashing; use linear")
+    if agent.noise_sigma_min > agent.noise_sigma_max:
+        raise ConfigError(f"agent.noise_sigma_min={agent.noise_sigma_min} is invalid: it "
+                          f"exceeds agent.noise_sigma_max={agent.noise_sigma_max}")
     added = config.transitions_added_per_iteration
     if added > config.replay.capacity:
         raise ConfigError(
             f"replay.capacity={config.replay.capacity} is invalid: one iteration adds {added} "
             f"transitions (num_envs * steps_per_iteration * num_uavs, after staging)")
     warmup_transitions = config.warmup_iterations * added
-    if config.train.updates_per_iteration and warmup_transitions < config.replay.batch_size:
+    if config.train.replay_ratio and warmup_transitions < config.replay.batch_size:
         raise ConfigError(
             f"train.warmup_env_steps={config.train.warmup_env_steps} is invalid: the warm-up "
             f"adds {warmup_transitions} transitions, fewer than replay.batch_size="
             f"{config.replay.batch_size}")
     return config
+
+
+def learning_budget_problems(config: Config) -> list[str]:
+    """Why a valid config is unlikely to learn (empty if nothing is wrong), each with its fix."""
+    if config.train.replay_ratio == 0:
+        return []
+    problems = []
+    if config.num_updates < MIN_UPDATES:
+        problems.append(
+            f"the run does only {config.num_updates} gradient updates (fewer than "
+            f"{MIN_UPDATES}); raise train.replay_ratio={config.train.replay_ratio} or "
+            f"train.total_env_steps={config.train.total_env_steps}, or lower "
+            f"replay.batch_size={config.replay.batch_size}")
+    asked, runs = config.train.replay_ratio, config.effective_replay_ratio
+    if abs(runs - asked) > REPLAY_RATIO_TOLERANCE * asked:
+        problems.append(
+            f"train.replay_ratio={asked} runs as {runs:.3g}: an iteration collects "
+            f"{config.transitions_per_iteration} agent steps and updates use batches of "
+            f"{config.replay.batch_size}; choose replay.batch_size or train.num_envs so that "
+            f"replay_ratio * agent steps per iteration / batch_size is near a whole number "
+            f"or its inverse")
+    decay = config.agent.policy_average
+    if decay > 0 and 1 / (1 - decay) > MAX_AVERAGE_SPAN * config.num_updates:
+        problems.append(
+            f"agent.policy_average={decay} averages the actor over about {1 / (1 - decay):.0f} "
+            f"updates, more than {MAX_AVERAGE_SPAN:.0%} of the run's {config.num_updates}, "
+            f"so the evaluated policy still holds much of the early training; lower it to at "
+            f"most {1 - 1 / (MAX_AVERAGE_SPAN * max(config.num_updates, 1)):.4f}")
+    return problems
 
 
 def config_from_dict(raw: Any) -> Config:
@@ -325,7 +443,10 @@ def config_from_dict(raw: Any) -> Config:
     if unknown:
         raise ConfigError(f"unknown section(s) {unknown}; known sections: {list(SECTIONS)}")
     sections = {name: _build_section(name, cls, raw.get(name)) for name, cls in SECTIONS.items()}
-    return _check_consistency(Config(**sections))
+    config = _check_consistency(Config(**sections))
+    for problem in learning_budget_problems(config):
+        warnings.warn(problem, LearningBudgetWarning, stacklevel=2)
+    return config
 
 
 def config_to_dict(config: Config) -> dict[str, Any]:

@@ -23,9 +23,11 @@ agent:
   gamma: 0.99
   target_sliding_factor: 0.2
   target_update_period: 10
-  noise_sigma_init: 1.5
-  noise_decay: 0.99
-  noise_sigma_min: 0.1
+  noise_sigma_min: 0.05
+  noise_sigma_max: 0.75
+  noise_final_fraction: 1.0
+  n_step: 1
+  critic_layer_norm: false
   reward_scale: 0.01
   max_grad_norm: 1.0
   lr_final_fraction: 0.1
@@ -50,9 +52,9 @@ train:
   num_envs: 64
   total_env_steps: 4480000
   steps_per_iteration: 1
-  updates_per_iteration: 1
+  replay_ratio: 0.8
   warmup_env_steps: 6400
-  iterations_per_chunk: 1000
+  num_chunks: 70
   checkpoint_every_chunks: 10
   seed: 0
   eval_episodes: 2048

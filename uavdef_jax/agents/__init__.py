@@ -5,10 +5,16 @@ from uavdef_jax.agents.ddpg import (
     DDPGState,
     Transition,
     UpdateMetrics,
+    actor_updates,
     add_exploration_noise,
+    average_decay,
+    bin_centres,
+    exploration_scales,
+    hl_gauss_probs,
+    learning_rate_schedule,
     make_ddpg,
     make_optimizer,
-    noise_sigma,
+    noise_multiplier,
     soft_update,
     td_target,
     weighted_squared_td,
@@ -17,6 +23,7 @@ from uavdef_jax.agents.networks import Actor, Critic
 
 __all__ = [
     "DDPG", "Actor", "Critic", "DDPGState", "Transition", "UpdateMetrics",
-    "add_exploration_noise", "make_ddpg", "make_optimizer", "noise_sigma", "soft_update",
-    "td_target", "weighted_squared_td",
+    "actor_updates", "add_exploration_noise", "average_decay", "bin_centres",
+    "exploration_scales", "hl_gauss_probs", "learning_rate_schedule", "make_ddpg",
+    "make_optimizer", "noise_multiplier", "soft_update", "td_target", "weighted_squared_td",
 ]

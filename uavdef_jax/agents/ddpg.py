@@ -21,6 +21,7 @@ from uavdef_jax.agents.networks import Actor, Critic
 from uavdef_jax.config import AgentConfig
 
 Params = Any
+HL_GAUSS_SIGMA_PER_BIN = 0.75  # label std in bin widths (the HL-Gauss paper's choice)
 
 
 class Transition(NamedTuple):
@@ -28,9 +29,9 @@ class Transition(NamedTuple):
 
     obs: jax.Array  # [..., obs_dim]
     action: jax.Array  # [..., 2] physical units, as executed (after noise and clipping)
-    reward: jax.Array  # [...]
-    next_obs: jax.Array  # [..., obs_dim], the pre-reset observation at episode ends
-    terminated: jax.Array  # [...] float32, 1.0 where the episode ended by outcome 1-3
+    reward: jax.Array  # [...] the discounted sum of the (up to n) rewards to next_obs
+    next_obs: jax.Array  # [..., obs_dim] the bootstrap observation (pre-reset at episode ends)
+    discount: jax.Array  # [...] float32, gamma^m after m steps; 0 after a termination (1-3)
 
 
 @struct.dataclass
@@ -55,13 +56,14 @@ class UpdateMetrics(NamedTuple):
     q_mean: jax.Array  # mean Q(s, a) of the sampled batch (eval critic, before the update)
 
 
-def td_target(reward, terminated, next_q, gamma, reward_scale):
-    """y = reward_scale * r + gamma * (1 - terminated) * Q_T(s', mu_T(s')).
+def td_target(reward, discount, next_q, reward_scale):
+    """y = reward_scale * r + discount * Q_T(s', mu_T(s')).
 
-    A truncated (timeout) transition is not terminated: it bootstraps from the
-    pre-reset observation.
+    `discount` is gamma^m for a transition of m env steps, 0 after a
+    termination; a truncated (timeout) transition keeps gamma^m and
+    bootstraps from the pre-reset observation.
     """
-    return reward_scale * reward + gamma * (1.0 - terminated) * next_q
+    return reward_scale * reward + discount * next_q
 
 
 def weighted_squared_td(q, target, weights):
@@ -70,39 +72,82 @@ def weighted_squared_td(q, target, weights):
     return jnp.mean(weights * jnp.square(td)), td
 
 
+def hl_gauss_probs(target, v_min: float, v_max: float, num_bins: int, sigma: float):
+    """Histogram [..., num_bins] of N(target, sigma^2) over equal bins of [v_min, v_max].
+
+    The HL-Gauss label of a scalar target (Farebrother et al. 2024, "Stop
+    Regressing"): the Gaussian's mass in each bin, renormalised to the range.
+    """
+    edges = jnp.linspace(v_min, v_max, num_bins + 1)
+    cdf = jax.scipy.special.erf((edges - target[..., None]) / (jnp.sqrt(2.0) * sigma))
+    return (cdf[..., 1:] - cdf[..., :-1]) / (cdf[..., -1:] - cdf[..., :1])
+
+
+def bin_centres(v_min: float, v_max: float, num_bins: int) -> jax.Array:
+    """Centres [num_bins] of the equal bins of [v_min, v_max]."""
+    width = (v_max - v_min) / num_bins
+    return v_min + width * (jnp.arange(num_bins, dtype=jnp.float32) + 0.5)
+
+
 def soft_update(target_params: Params, online_params: Params, sliding_factor: float) -> Params:
     """theta_T <- k theta_T + (1 - k) theta_E (MODEL.md; k = 0.2 in the paper)."""
     return jax.tree.map(lambda t, e: sliding_factor * t + (1.0 - sliding_factor) * e,
                         target_params, online_params)
 
 
-def noise_sigma(episode_index, sigma_init, decay, sigma_min):
-    """Exploration std sigma = max(init * decay^episode, min); `episode_index` per env slot."""
-    return jnp.maximum(sigma_init * jnp.power(decay, episode_index.astype(jnp.float32)),
-                       sigma_min)
+def exploration_scales(num_envs: int, sigma_min: float, sigma_max: float) -> jax.Array:
+    """Per-slot noise std [num_envs], evenly spaced from sigma_min to sigma_max (max if one)."""
+    if num_envs == 1:
+        return jnp.full((1,), sigma_max, jnp.float32)
+    return jnp.linspace(sigma_min, sigma_max, num_envs, dtype=jnp.float32)
+
+
+def noise_multiplier(progress, final_fraction: float):
+    """Factor on every slot's noise std: 1 at progress 0, linear to `final_fraction` at 1."""
+    progress = jnp.clip(progress, 0.0, 1.0)
+    return 1.0 - (1.0 - final_fraction) * progress
+
+
+def average_decay(update_index, decay: float):
+    """Decay of the policy average at update t: min(decay, (1 + t) / (10 + t))."""
+    t = jnp.asarray(update_index, jnp.float32)
+    return jnp.minimum(decay, (1.0 + t) / (10.0 + t))
 
 
 def add_exploration_noise(key, action, sigma, action_scale):
-    """action + N(0, sigma^2) per component, clipped to +-action_scale.
+    """action + N(0, (sigma * action_scale)^2) per component, clipped to +-action_scale.
 
-    action: [..., 2]; sigma broadcasts against action[..., 0] (one std per UAV or env).
+    action: [..., 2] physical units; sigma (units of the action bounds)
+    broadcasts against action[..., 0] (one std per UAV or env).
     """
-    noise = jax.random.normal(key, action.shape, action.dtype) * sigma[..., None]
     bound = jnp.asarray(action_scale, action.dtype)
+    noise = jax.random.normal(key, action.shape, action.dtype) * sigma[..., None] * bound
     return jnp.clip(action + noise, -bound, bound)
+
+
+def learning_rate_schedule(learning_rate: float, num_updates: int = 0,
+                           lr_final_fraction: float = 1.0):
+    """Learning rate as a function of the optimiser's step count.
+
+    With `lr_final_fraction` < 1 it decays linearly to that fraction of
+    `learning_rate` over `num_updates` steps: the last of them (and any after
+    it) uses the final rate. Otherwise it is the constant `learning_rate`.
+    """
+    if lr_final_fraction < 1.0 and num_updates > 0:
+        return optax.linear_schedule(learning_rate, learning_rate * lr_final_fraction,
+                                     max(num_updates - 1, 1))
+    return optax.constant_schedule(learning_rate)
 
 
 def make_optimizer(name: str, learning_rate: float, max_grad_norm: float,
                    num_updates: int = 0, lr_final_fraction: float = 1.0):
     """RMSProp (the paper's), Adam or SGD, optionally after a global-norm clip.
 
-    With `lr_final_fraction` < 1 the learning rate decays linearly to that
-    fraction of `learning_rate` over `num_updates` updates, then stays there.
+    The learning rate follows `learning_rate_schedule(learning_rate,
+    num_updates, lr_final_fraction)`.
     """
-    if lr_final_fraction < 1.0 and num_updates > 0:
-        learning_rate = optax.linear_schedule(learning_rate, learning_rate * lr_final_fraction,
-                                              num_updates)
-    base = {"rmsprop": optax.rmsprop, "adam": optax.adam, "sgd": optax.sgd}[name](learning_rate)
+    schedule = learning_rate_schedule(learning_rate, num_updates, lr_final_fraction)
+    base = {"rmsprop": optax.rmsprop, "adam": optax.adam, "sgd": optax.sgd}[name](schedule)
     if max_grad_norm > 0:
         return optax.chain(optax.clip_by_global_norm(max_grad_norm), base)
     return base
@@ -161,13 +206,26 @@ class DDPG:
         """
         return self.critic_values(critic_params, obs, action)[0]
 
-    def critic_values(self, critic_params: Params, obs: jax.Array,
-                      action: jax.Array) -> jax.Array:
-        """Q of every critic [num_critics, ...] (num_critics is 2 with twin critics, else 1)."""
+    def critic_outputs(self, critic_params: Params, obs: jax.Array,
+                       action: jax.Array) -> jax.Array:
+        """Raw outputs of every critic: Q [num_critics, ...], or bin logits [..., bins]."""
         normalised = action / jnp.asarray(self.action_scale)
         if self.config.twin_critics:
             return jax.vmap(self.critic.apply, (0, None, None))(critic_params, obs, normalised)
         return self.critic.apply(critic_params, obs, normalised)[None]
+
+    def critic_values(self, critic_params: Params, obs: jax.Array,
+                      action: jax.Array) -> jax.Array:
+        """Q of every critic [num_critics, ...] (num_critics is 2 with twin critics, else 1).
+
+        A histogram critic's Q is the mean of its bin distribution.
+        """
+        outputs = self.critic_outputs(critic_params, obs, action)
+        if not self.config.critic_bins:
+            return outputs
+        config = self.config
+        centres = bin_centres(config.critic_v_min, config.critic_v_max, config.critic_bins)
+        return jax.nn.softmax(outputs, axis=-1) @ centres
 
     def td_errors(self, state: DDPGState, batch: Transition) -> jax.Array:
         """y - Q(s, a) with the current eval critic and the target networks."""
@@ -190,15 +248,30 @@ class DDPG:
             next_action = jnp.clip(next_action + noise * scale, -scale, scale)
         next_q = jnp.min(self.critic_values(state.target_critic_params, batch.next_obs,
                                             next_action), axis=0)
-        return jax.lax.stop_gradient(td_target(batch.reward, batch.terminated, next_q,
-                                               self.config.gamma, self.config.reward_scale))
+        return jax.lax.stop_gradient(td_target(batch.reward, batch.discount, next_q,
+                                               self.config.reward_scale))
 
     def critic_loss(self, critic_params, state, batch, weights, noise_key=None):
-        """Sum over critics of mean(w (y - Q)^2); returns (loss, (first critic's TD errors, Q))."""
+        """Sum over critics of mean(w (y - Q)^2), or with `critic_bins` of the HL-Gauss
+        cross-entropy mean(w CE(histogram(y), softmax(logits))).
+
+        Returns (loss, (first critic's TD errors y - Q, its Q)).
+        """
         target = self._target(state, batch, noise_key)
-        q = self.critic_values(critic_params, batch.obs, batch.action)
-        losses, td = jax.vmap(weighted_squared_td, (0, None, None))(q, target, weights)
-        return jnp.sum(losses), (td[0], q[0])
+        if not self.config.critic_bins:
+            q = self.critic_values(critic_params, batch.obs, batch.action)
+            losses, td = jax.vmap(weighted_squared_td, (0, None, None))(q, target, weights)
+            return jnp.sum(losses), (td[0], q[0])
+        config = self.config
+        logits = self.critic_outputs(critic_params, batch.obs, batch.action)
+        width = (config.critic_v_max - config.critic_v_min) / config.critic_bins
+        labels = hl_gauss_probs(jnp.clip(target, config.critic_v_min, config.critic_v_max),
+                                config.critic_v_min, config.critic_v_max, config.critic_bins,
+                                HL_GAUSS_SIGMA_PER_BIN * width)
+        cross_entropy = -jnp.sum(labels * jax.nn.log_softmax(logits, axis=-1), axis=-1)
+        q = jax.nn.softmax(logits, axis=-1) @ bin_centres(
+            config.critic_v_min, config.critic_v_max, config.critic_bins)
+        return jnp.sum(jnp.mean(weights * cross_entropy, axis=-1)), (target - q[0], q[0])
 
     def actor_loss(self, actor_params, critic_params, obs):
         """-mean Q(s, mu(s)): the deterministic policy gradient."""
@@ -214,17 +287,22 @@ class DDPG:
 
     def update(
         self, state: DDPGState, batch: Transition, weights: jax.Array,
-        noise_key: jax.Array | None = None,
+        noise_key: jax.Array | None = None, update_index: jax.Array | None = None,
     ) -> tuple[DDPGState, jax.Array, UpdateMetrics]:
         """One gradient step of critic then actor, then the periodic target update.
 
-        With `policy_delay` d > 1 the actor steps only on every d-th update
-        (its loss reads 0 on the others). `noise_key` drives target policy
-        smoothing when it is enabled.
+        With `policy_delay` d > 1 the actor steps only on updates whose index
+        is a multiple of d (its loss reads 0 on the others); the targets are
+        refreshed after every `target_update_period`-th update. Both choices
+        are `lax.cond`s on `update_index` (default `state.update_count`): pass
+        the run's update index as an unbatched value and, under `vmap` over
+        seeds, the branch not taken is not computed. `noise_key` drives target
+        policy smoothing when it is enabled.
 
         Returns the new state, the TD errors of the batch [B] (for priorities)
         and the update's metrics.
         """
+        index = state.update_count if update_index is None else update_index
         (critic_loss, (td, q)), critic_grads = jax.value_and_grad(
             self.critic_loss, has_aux=True)(state.critic_params, state, batch, weights,
                                             noise_key)
@@ -232,23 +310,24 @@ class DDPG:
             critic_grads, state.critic_opt_state, state.critic_params)
         critic_params = optax.apply_updates(state.critic_params, updates)
 
+        def actor_step():
+            return self._actor_step(state, critic_params, batch.obs)
+
         if self.config.policy_delay > 1:
             actor_loss, actor_params, actor_opt_state = jax.lax.cond(
-                state.update_count % self.config.policy_delay == 0,
-                lambda: self._actor_step(state, critic_params, batch.obs),
+                index % self.config.policy_delay == 0, actor_step,
                 lambda: (jnp.zeros((), jnp.float32), state.actor_params,
                          state.actor_opt_state))
         else:
-            actor_loss, actor_params, actor_opt_state = self._actor_step(
-                state, critic_params, batch.obs)
+            actor_loss, actor_params, actor_opt_state = actor_step()
 
-        update_count = state.update_count + 1
-        refresh = update_count % self.config.target_update_period == 0
         k = self.config.target_sliding_factor
-        target_actor = _select(refresh, soft_update(state.target_actor_params, actor_params, k),
-                               state.target_actor_params)
-        target_critic = _select(refresh, soft_update(state.target_critic_params, critic_params,
-                                                     k), state.target_critic_params)
+        targets = (state.target_actor_params, state.target_critic_params)
+        target_actor, target_critic = jax.lax.cond(
+            (index + 1) % self.config.target_update_period == 0,
+            lambda: (soft_update(targets[0], actor_params, k),
+                     soft_update(targets[1], critic_params, k)),
+            lambda: targets)
         new_state = DDPGState(
             actor_params=actor_params,
             critic_params=critic_params,
@@ -256,15 +335,17 @@ class DDPG:
             target_critic_params=target_critic,
             actor_opt_state=actor_opt_state,
             critic_opt_state=critic_opt_state,
-            update_count=update_count,
-            averaged_actor_params=soft_update(state.averaged_actor_params, actor_params,
-                                              self.config.policy_average),
+            update_count=state.update_count + 1,
+            averaged_actor_params=soft_update(
+                state.averaged_actor_params, actor_params,
+                average_decay(index, self.config.policy_average)),
         )
         return new_state, td, UpdateMetrics(critic_loss, actor_loss, jnp.mean(q))
 
 
-def _select(flag: jax.Array, if_true: Params, if_false: Params) -> Params:
-    return jax.tree.map(lambda a, b: jnp.where(flag, a, b), if_true, if_false)
+def actor_updates(num_updates: int, policy_delay: int) -> int:
+    """Actor steps among `num_updates` updates: those whose index is a multiple of the delay."""
+    return -(-num_updates // policy_delay)
 
 
 def make_ddpg(config: AgentConfig, action_scale: tuple[float, float],
@@ -274,18 +355,22 @@ def make_ddpg(config: AgentConfig, action_scale: tuple[float, float],
     Args:
         config: the agent section of a config.
         action_scale: (a_par_max, a_perp_max), the action bounds in units/s^2.
-        num_updates: updates of the run, the horizon of the learning-rate decay.
+        num_updates: updates of the run. The critic's learning rate decays over
+            them, the actor's over its own steps, ceil(num_updates / policy_delay),
+            so that both reach `lr_final_fraction` at the end of the run.
     """
-    schedule = dict(num_updates=num_updates, lr_final_fraction=config.lr_final_fraction)
+    actor_steps = actor_updates(num_updates, config.policy_delay)
     return DDPG(
         config=config,
         action_scale=tuple(float(s) for s in action_scale),
         actor=Actor(hidden=config.actor_hidden, action_scale=tuple(action_scale)),
-        critic=Critic(hidden=config.critic_hidden, output=config.critic_output),
+        critic=Critic(hidden=config.critic_hidden, output=config.critic_output,
+                      layer_norm=config.critic_layer_norm, num_bins=config.critic_bins),
         actor_optimizer=make_optimizer(config.optimizer, config.actor_lr, config.max_grad_norm,
-                                       **schedule),
+                                       actor_steps, config.lr_final_fraction),
         critic_optimizer=make_optimizer(config.optimizer, config.critic_lr,
-                                        config.max_grad_norm, **schedule),
+                                        config.max_grad_norm, num_updates,
+                                        config.lr_final_fraction),
     )
 
 

@@ -49,16 +49,24 @@ class Critic(nn.Module):
 
     The action enters the first layer with the observation (36 inputs), scaled
     to [-1, 1] by the action bounds. `output` is ``tanh`` (the paper's, Q in
-    [-1, 1]) or ``linear``.
+    [-1, 1]) or ``linear``. With `layer_norm` every hidden layer is
+    Dense -> LayerNorm -> ReLU. With `num_bins` > 0 the critic returns the
+    logits [..., num_bins] of a histogram over Q instead (`output` unused).
     """
 
     hidden: Sequence[int]
     output: str = "tanh"
+    layer_norm: bool = False
+    num_bins: int = 0
 
     @nn.compact
     def __call__(self, obs: jnp.ndarray, action: jnp.ndarray) -> jnp.ndarray:
         x = jnp.concatenate([obs, action], axis=-1)
         for width in self.hidden:
-            x = nn.relu(nn.Dense(width)(x))
+            x = nn.Dense(width)(x)
+            x = nn.relu(nn.LayerNorm()(x) if self.layer_norm else x)
+        if self.num_bins:
+            return nn.Dense(self.num_bins,
+                            kernel_init=_symmetric_uniform(FINAL_LAYER_INIT_SCALE))(x)
         q = nn.Dense(1, kernel_init=_symmetric_uniform(FINAL_LAYER_INIT_SCALE))(x)[..., 0]
         return jnp.tanh(q) if self.output == "tanh" else q

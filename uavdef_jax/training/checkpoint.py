@@ -66,8 +66,15 @@ def save_checkpoint(run_dir: Path, chunk: int, state: Any, policy_params: Any,
 
 def save_best_policy(run_dir: Path, chunk: int, actor_params: Any,
                      meta: dict[str, Any]) -> None:
-    """Keep `actor_params` as the run's best policy (only the newest best is kept)."""
+    """Keep `actor_params` as the run's best policy (only the newest best is kept).
+
+    A resumed run replays the chunks after its checkpoint; a best policy that
+    the interrupted run already saved for `chunk` is replaced by the replayed one
+    (the same parameters: resuming is exact).
+    """
     with _manager(run_dir, create=True, subdir=BEST_POLICY_DIR, max_to_keep=1) as manager:
+        if chunk in manager.all_steps():
+            manager.delete(chunk)
         manager.save(chunk, args=ocp.args.Composite(
             policy=ocp.args.StandardSave(actor_params), meta=ocp.args.JsonSave(meta)),
             force=True)

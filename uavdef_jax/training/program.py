@@ -1,9 +1,19 @@
 """The fused training program: rollouts, replay and DDPG updates in one `lax.scan`.
 
 One iteration = act with exploration noise on every env slot for
-`steps_per_iteration` cycles -> stage (optionally filter by |TD|) and insert the
-transitions -> `updates_per_iteration` gradient updates (each with its periodic
-target update). The first `warmup_iterations` only collect.
+`steps_per_iteration` cycles -> form (n-step) transitions, stage (optionally
+filter by |TD|) and insert them -> `Config.updates_per_iteration` gradient
+updates (each with its periodic target update) on every
+`Config.iterations_per_update`-th iteration. The first `warmup_iterations` only
+collect.
+
+Every schedule runs on global progress, the iteration index over the run's
+iterations (the same fraction of env steps whatever `num_envs`), or on the
+update index (the same number of updates whatever `num_envs`, since
+`train.replay_ratio` fixes it). Both indices are passed down as values that are
+not per-seed state, so under `vmap` over seeds every `lax.cond` (warm-up, the
+update period, the policy delay, the target refresh) stays a branch and the
+branch not taken costs nothing.
 
 `make_train(config)` returns `train(key)`, a pure function that compiles once
 and can be vmapped over seeds. `make_trainer(config)` exposes the pieces
@@ -24,9 +34,13 @@ from uavdef_jax.agents.ddpg import (
     DDPGState,
     Transition,
     UpdateMetrics,
+    actor_updates,
     add_exploration_noise,
+    average_decay,
+    exploration_scales,
+    learning_rate_schedule,
     make_ddpg,
-    noise_sigma,
+    noise_multiplier,
 )
 from uavdef_jax.config import Config
 from uavdef_jax.env.environment import UAVDefenseEnv
@@ -41,6 +55,7 @@ from uavdef_jax.replay import (
     make_uniform_replay,
     select_by_priority,
 )
+from uavdef_jax.training.nstep import Step, n_step_transition, one_step_transition, push
 
 NUM_GUIDANCE_LAWS = 2
 TARGET_NOISE_STREAM = 1  # folded into each update's key for target policy smoothing
@@ -58,6 +73,7 @@ class TrainState:
     episode_return: jax.Array  # [num_envs] running team return (mean over UAVs) of each episode
     key: jax.Array  # PRNG key of the next iteration
     iteration: jax.Array  # [] int32, iterations done
+    window: Step | None = None  # the last n_step env steps [n, num_envs, num_uavs, ...] (n > 1)
 
 
 class IterationMetrics(NamedTuple):
@@ -71,7 +87,7 @@ class IterationMetrics(NamedTuple):
     critic_loss_sum: jax.Array  # [] float32, summed over updates
     actor_loss_sum: jax.Array  # [] float32
     q_sum: jax.Array  # [] float32, batch-mean Q summed over updates
-    noise_sigma: jax.Array  # [] float32, mean exploration sigma of the iteration's cycles
+    noise_sigma: jax.Array  # [] float32, mean exploration std over env slots (action bounds)
     env_steps: jax.Array  # [] int32, env steps collected (num_envs * steps_per_iteration)
 
 
@@ -97,8 +113,18 @@ class Trainer:
             action=jnp.zeros((2,), jnp.float32),
             reward=jnp.zeros((), jnp.float32),
             next_obs=jnp.zeros((obs_dim,), jnp.float32),
-            terminated=jnp.zeros((), jnp.float32),
+            discount=jnp.zeros((), jnp.float32),
         )
+        n_step = self.config.agent.n_step
+        window = None
+        if n_step > 1:
+            shape = (n_step, num_envs, self.env_params.num_uavs)
+            window = Step(obs=jnp.zeros(shape + (obs_dim,), jnp.float32),
+                          action=jnp.zeros(shape + (2,), jnp.float32),
+                          reward=jnp.zeros(shape, jnp.float32),
+                          next_obs=jnp.zeros(shape + (obs_dim,), jnp.float32),
+                          terminated=jnp.zeros(shape, jnp.float32),
+                          done=jnp.zeros(shape, jnp.float32))
         return TrainState(
             agent=self.agent.init(agent_key, obs_dim),
             replay=self.replay.init(example),
@@ -107,38 +133,57 @@ class Trainer:
             episode_return=jnp.zeros((num_envs,), jnp.float32),
             key=next_key,
             iteration=jnp.zeros((), jnp.int32),
+            window=window,
         )
 
-    def collect(self, state: TrainState, key: jax.Array):
+    def exploration_sigma(self, iteration: jax.Array) -> jax.Array:
+        """Noise std of every env slot [num_envs] at `iteration`, in units of the action bounds."""
+        agent = self.config.agent
+        scales = exploration_scales(self.config.train.num_envs, agent.noise_sigma_min,
+                                    agent.noise_sigma_max)
+        return scales * noise_multiplier(self.progress(iteration), agent.noise_final_fraction)
+
+    def progress(self, iteration: jax.Array) -> jax.Array:
+        """Fraction of the run's env steps collected before `iteration`, in [0, 1]."""
+        return jnp.asarray(iteration, jnp.float32) / self.config.num_iterations
+
+    def collect(self, state: TrainState, key: jax.Array, iteration: jax.Array):
         """Run `steps_per_iteration` noisy cycles on every env slot.
 
         Returns the advanced state and (transitions [T, E, N, ...], episode
-        metrics summed over the cycles).
+        metrics summed over the cycles). With `n_step` n > 1 the transition of
+        a cycle is the n-step one that starts n - 1 cycles earlier; the first
+        n - 1 cycles of a run, whose windows are not yet full, store their
+        1-step transitions instead.
         """
         num_envs = self.config.train.num_envs
-        agent_config = self.agent.config
+        steps_per_iteration = self.config.train.steps_per_iteration
+        gamma = self.agent.config.gamma
+        n_step = self.agent.config.n_step
         step = jax.vmap(self.env.step, (0, 0, 0, None))
+        sigma = self.exploration_sigma(iteration)
 
-        def one_cycle(carry, cycle_key):
-            env_state, obs, episode_return = carry
+        def one_cycle(carry, inputs):
+            env_state, obs, episode_return, window = carry
+            cycle_key, cycle = inputs
             noise_key, step_key = jax.random.split(cycle_key)
-            sigma = noise_sigma(env_state.episode_index, agent_config.noise_sigma_init,
-                                agent_config.noise_decay, agent_config.noise_sigma_min)
             greedy = self.agent.act(state.agent.actor_params, obs)
             action = add_exploration_noise(noise_key, greedy, sigma[:, None],
                                            self.agent.action_scale)
             next_obs, env_state, reward, terminated, truncated, info = step(
                 jax.random.split(step_key, num_envs), env_state, action, self.env_params)
-            transition = Transition(
-                obs=obs,
-                action=action,
-                reward=reward,
-                next_obs=info["final_observation"],
-                terminated=jnp.broadcast_to(terminated[:, None], reward.shape).astype(
-                    jnp.float32),
-            )
-            episode_return = episode_return + jnp.mean(reward, axis=-1)
             done = terminated | truncated
+            new_step = Step(obs=obs, action=action, reward=reward,
+                            next_obs=info["final_observation"],
+                            terminated=_per_uav(terminated, reward.shape),
+                            done=_per_uav(done, reward.shape))
+            transition = one_step_transition(new_step, gamma)
+            if window is not None:
+                window = push(window, new_step)
+                full = cycle >= n_step - 1
+                transition = jax.tree.map(lambda a, b: jnp.where(full, a, b),
+                                          n_step_transition(window, gamma), transition)
+            episode_return = episode_return + jnp.mean(reward, axis=-1)
             outcome_one_hot = (
                 (info["guidance"][:, None, None] == jnp.arange(NUM_GUIDANCE_LAWS)[:, None])
                 & (info["outcome"][:, None, None] == jnp.arange(NUM_OUTCOMES))
@@ -149,16 +194,19 @@ class Trainer:
                 jnp.sum(jnp.where(done, episode_return, 0.0)),
                 jnp.sum(jnp.where(done, info["episode_length"], 0), dtype=jnp.int32),
                 jnp.sum(outcome_one_hot, axis=0, dtype=jnp.int32),
-                jnp.mean(sigma),
             )
             episode_return = jnp.where(done, 0.0, episode_return)
-            return (env_state, next_obs, episode_return), (transition, metrics)
+            return (env_state, next_obs, episode_return, window), (transition, metrics)
 
-        keys = jax.random.split(key, self.config.train.steps_per_iteration)
-        (env_state, obs, episode_return), (transitions, metrics) = jax.lax.scan(
-            one_cycle, (state.env_state, state.obs, state.episode_return), keys)
-        state = state.replace(env_state=env_state, obs=obs, episode_return=episode_return)
-        return state, transitions, jax.tree.map(lambda m: jnp.sum(m, axis=0), metrics)
+        keys = jax.random.split(key, steps_per_iteration)
+        cycles = iteration * steps_per_iteration + jnp.arange(steps_per_iteration)
+        (env_state, obs, episode_return, window), (transitions, metrics) = jax.lax.scan(
+            one_cycle, (state.env_state, state.obs, state.episode_return, state.window),
+            (keys, cycles))
+        state = state.replace(env_state=env_state, obs=obs, episode_return=episode_return,
+                              window=window)
+        return state, transitions, (*jax.tree.map(lambda m: jnp.sum(m, axis=0), metrics),
+                                    jnp.mean(sigma))
 
     def store(self, agent_state: DDPGState, replay_state: ReplayState,
               transitions: Transition, key: jax.Array) -> ReplayState:
@@ -180,23 +228,28 @@ class Trainer:
                                priorities[kept])
 
     def learn(self, agent_state: DDPGState, replay_state: ReplayState, key: jax.Array,
-              beta: jax.Array):
-        """`updates_per_iteration` prioritised DDPG updates with priority refresh."""
-        eps = self.config.replay.priority_eps
+              beta: jax.Array, first_update: jax.Array):
+        """`updates_per_iteration` (prioritised) DDPG updates with priority refresh.
 
-        def one_update(carry, update_key):
+        `first_update` is the run's index of the first of them (unbatched).
+        """
+        eps = self.config.replay.priority_eps
+        num_updates = self.config.updates_per_iteration
+
+        def one_update(carry, inputs):
             agent_state, replay_state = carry
+            update_key, update_index = inputs
             sample = self.replay.sample(replay_state, update_key, beta)
             agent_state, td, metrics = self.agent.update(
                 agent_state, sample.experience, sample.weights,
-                jax.random.fold_in(update_key, TARGET_NOISE_STREAM))
+                jax.random.fold_in(update_key, TARGET_NOISE_STREAM), update_index)
             replay_state = self.replay.update_priorities(replay_state, sample.indices,
                                                          jnp.abs(td) + eps)
             return (agent_state, replay_state), metrics
 
-        keys = jax.random.split(key, self.config.train.updates_per_iteration)
+        inputs = (jax.random.split(key, num_updates), first_update + jnp.arange(num_updates))
         (agent_state, replay_state), metrics = jax.lax.scan(
-            one_update, (agent_state, replay_state), keys)
+            one_update, (agent_state, replay_state), inputs)
         return agent_state, replay_state, jax.tree.map(jnp.sum, metrics)
 
     def beta(self, iteration: jax.Array) -> jax.Array:
@@ -205,26 +258,36 @@ class Trainer:
         progress = jnp.minimum(iteration / max(self.config.num_iterations - 1, 1), 1.0)
         return config.beta_start + (config.beta_end - config.beta_start) * progress
 
-    def iteration(self, state: TrainState) -> tuple[TrainState, IterationMetrics]:
-        """One iteration of collect -> store -> (after warm-up) learn."""
+    def iteration(self, state: TrainState,
+                  index: jax.Array | None = None) -> tuple[TrainState, IterationMetrics]:
+        """One iteration of collect -> store -> (on learning iterations) learn.
+
+        `index` is the iteration's index in the run (default `state.iteration`);
+        pass it unbatched under `vmap` so that the warm-up and update-period
+        branches stay branches.
+        """
+        index = state.iteration if index is None else jnp.asarray(index, jnp.int32)
         key, collect_key, store_key, learn_key = jax.random.split(state.key, 4)
         state, transitions, (episodes, returns, lengths, outcomes, sigma) = self.collect(
-            state, collect_key)
+            state, collect_key, index)
         replay_state = self.store(state.agent, state.replay, transitions, store_key)
-        num_updates = self.config.train.updates_per_iteration
+        num_updates = self.config.updates_per_iteration
         zero = jnp.zeros((), jnp.float32)
+        since_warmup = index - self.config.warmup_iterations
+        period = self.config.iterations_per_update
 
         def learn(operands):
             agent_state, replay_state = operands
             agent_state, replay_state, metrics = self.learn(
-                agent_state, replay_state, learn_key, self.beta(state.iteration))
+                agent_state, replay_state, learn_key, self.beta(index),
+                (since_warmup // period) * num_updates)
             return agent_state, replay_state, metrics, jnp.int32(num_updates)
 
         def skip(operands):
             agent_state, replay_state = operands
             return agent_state, replay_state, UpdateMetrics(zero, zero, zero), jnp.int32(0)
 
-        learning = state.iteration >= self.config.warmup_iterations
+        learning = (since_warmup >= 0) & (since_warmup % period == 0)
         if num_updates:
             agent_state, replay_state, (critic_loss, actor_loss, q), updates = jax.lax.cond(
                 learning, learn, skip, (state.agent, replay_state))
@@ -240,12 +303,40 @@ class Trainer:
             critic_loss_sum=critic_loss,
             actor_loss_sum=actor_loss,
             q_sum=q,
-            noise_sigma=sigma / self.config.train.steps_per_iteration,
+            noise_sigma=sigma,
             env_steps=jnp.int32(self.config.train.num_envs * self.config.train.steps_per_iteration),
         )
         state = state.replace(agent=agent_state, replay=replay_state, key=key,
                               iteration=state.iteration + 1)
         return state, metrics
+
+    def schedules(self, fraction: float) -> dict[str, float]:
+        """Every schedule's value once `fraction` of the run's env steps are collected.
+
+        The values depend on the fraction and on the recipe, not on `num_envs`
+        (up to the rounding of iterations): exploration (the multiplier and the
+        slots' mean scale), the learning rates, the policy-average decay, the
+        PER exponent and whether learning has started.
+        """
+        config, agent = self.config, self.config.agent
+        iteration = round(fraction * config.num_iterations)
+        updates = config.updates_before(iteration)
+        critic_lr = learning_rate_schedule(agent.critic_lr, config.num_updates,
+                                           agent.lr_final_fraction)
+        actor_lr = learning_rate_schedule(
+            agent.actor_lr, actor_updates(config.num_updates, agent.policy_delay),
+            agent.lr_final_fraction)
+        return {
+            "updates_fraction": updates / max(config.num_updates, 1),
+            "noise_multiplier": float(noise_multiplier(self.progress(iteration),
+                                                       agent.noise_final_fraction)),
+            "noise_mean_sigma": float(jnp.mean(self.exploration_sigma(iteration))),
+            "critic_lr": float(critic_lr(updates)),
+            "actor_lr": float(actor_lr(actor_updates(updates, agent.policy_delay))),
+            "policy_average_decay": float(average_decay(updates, agent.policy_average)),
+            "per_beta": float(self.beta(iteration)),
+            "learning": float(iteration >= config.warmup_iterations),
+        }
 
     def greedy_outcomes(self, actor_params, key: jax.Array, num_episodes: int):
         """Outcome codes [num_episodes] of noise-free episodes of the actor (one per slot)."""
@@ -254,9 +345,22 @@ class Trainer:
 
         return play_first_episodes(self.env, act, self.env_params, key, num_episodes)[0]
 
-    def run_iterations(self, state: TrainState, num_iterations: int):
-        """`num_iterations` iterations in one `lax.scan`; metrics stacked [num_iterations]."""
-        return jax.lax.scan(lambda s, _: self.iteration(s), state, None, length=num_iterations)
+    def run_iterations(self, state: TrainState, num_iterations: int,
+                       first_iteration: jax.Array | int = 0):
+        """`num_iterations` iterations in one `lax.scan`; metrics stacked [num_iterations].
+
+        `first_iteration` is the run's index of the first of them (it must equal
+        `state.iteration`); it is an argument, not read from the state, so that
+        it stays unbatched when the state is vmapped over seeds.
+        """
+        indices = jnp.asarray(first_iteration, jnp.int32) + jnp.arange(num_iterations,
+                                                                        dtype=jnp.int32)
+        return jax.lax.scan(self.iteration, state, indices)
+
+
+def _per_uav(flags: jax.Array, shape: tuple[int, ...]) -> jax.Array:
+    """Per-env flags [E] as float32 [E, N], one per UAV."""
+    return jnp.broadcast_to(flags[:, None], shape).astype(jnp.float32)
 
 
 def make_replay(config: Config) -> Replay:

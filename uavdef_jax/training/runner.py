@@ -47,13 +47,14 @@ class RunResult:
 
 
 def chunk_sizes(config: Config) -> list[int]:
-    """Iterations of each chunk: full chunks, then the remainder (if any)."""
-    full, rest = divmod(config.num_iterations, config.train.iterations_per_chunk)
-    return [config.train.iterations_per_chunk] * full + ([rest] if rest else [])
+    """Iterations of each chunk: ceil(iterations / num_chunks) each, then the remainder."""
+    size = -(-config.num_iterations // config.train.num_chunks)
+    full, rest = divmod(config.num_iterations, size)
+    return [size] * full + ([rest] if rest else [])
 
 
 def compile_chunk(trainer: Trainer):
-    """`run(state, num_iterations) -> (state, metrics)`, jitted with the state donated."""
+    """`run(state, num_iterations, first_iteration) -> (state, metrics)`, jitted, state donated."""
     return jax.jit(trainer.run_iterations, static_argnums=1, donate_argnums=0)
 
 
@@ -165,10 +166,14 @@ def greedy_eval_key(seed: int) -> jax.Array:
 
 
 def _chunk_runner(trainer: Trainer, batched: bool):
-    """`run(state, num_iterations) -> (state, metrics)`, jitted, state donated."""
+    """`run(state, num_iterations, first_iteration) -> (state, metrics)`, jitted, state donated.
+
+    With `batched` the state carries a leading seed axis; the iteration index
+    is shared by all seeds (unbatched).
+    """
     if not batched:
         return compile_chunk(trainer)
-    run = jax.vmap(trainer.run_iterations, (0, None))
+    run = jax.vmap(trainer.run_iterations, (0, None, None))
     return jax.jit(run, static_argnums=1, donate_argnums=0)
 
 
@@ -243,7 +248,7 @@ def run_training(config: Config, run_dir: str | Path, resume: bool = False,
     try:
         for chunk in range(chunks_done + 1, len(sizes) + 1):
             started = time.perf_counter()
-            state, metrics = run_chunk(state, sizes[chunk - 1])
+            state, metrics = run_chunk(state, sizes[chunk - 1], np.int32(iterations))
             metrics = jax.device_get(metrics)  # blocks until the chunk is done
             elapsed = time.perf_counter() - started
             due = chunk % config.train.greedy_eval_every_chunks == 0
