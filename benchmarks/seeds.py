@@ -20,6 +20,7 @@ import shlex
 import statistics
 import sys
 import time
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -27,7 +28,7 @@ import jax
 import numpy as np
 
 from benchmarks.env import _positive_int, machine_info, write_report
-from uavdef_jax.config import load_config
+from uavdef_jax.config import LearningBudgetWarning, load_config
 from uavdef_jax.training.program import make_trainer
 
 DEFAULT_CONFIG = Path(__file__).resolve().parents[1] / "configs" / "default.yaml"
@@ -71,9 +72,11 @@ def measure(args: argparse.Namespace) -> dict[str, Any]:
     """Time both variants from the same learning states; check they agree."""
     warmup_env_steps = 2 * args.num_envs  # learning from the second iteration on
     total = (2 + (args.repeats + 1) * args.iterations) * args.num_envs
-    config = load_config(args.config, [*args.overrides, f"train.num_envs={args.num_envs}",
-                                       f"train.warmup_env_steps={warmup_env_steps}",
-                                       f"train.total_env_steps={total}"])
+    with warnings.catch_warnings():  # a short measurement, not a run meant to learn
+        warnings.simplefilter("ignore", LearningBudgetWarning)
+        config = load_config(args.config, [*args.overrides, f"train.num_envs={args.num_envs}",
+                                           f"train.warmup_env_steps={warmup_env_steps}",
+                                           f"train.total_env_steps={total}"])
     trainer = make_trainer(config)
     keys = jax.random.split(jax.random.key(0), args.seeds)
     start_states = jax.jit(jax.vmap(trainer.init))(keys)
@@ -117,8 +120,8 @@ def markdown_section(report: dict[str, Any], command: str) -> str:
         f"({machine['backend']}), {machine['date']}. Command: `{command}`.",
         "",
         f"{config['seeds']} seeds of `{Path(config['config']).name}` vmapped, "
-        f"{config['num_envs']} envs each, {config['updates_per_iteration']} updates per "
-        f"iteration; one timed call = {config['iterations']} learning iterations, best "
+        f"{config['num_envs']} envs each, gradient updates per iteration: "
+        f"{config['updates_per_iteration']}; one timed call = {config['iterations']} learning iterations, best "
         f"(median) of {config['repeats']}. Shared index: the iteration index passed unbatched, "
         "as `train.py --seeds` does, so the policy-delay, target-refresh and warm-up `cond`s "
         "stay branches. Per-seed index: read per seed, so `vmap` computes both branches. "

@@ -7,8 +7,10 @@
 # - a linear critic with rewards scaled by 0.01 (a tanh critic cannot hold +-100).
 # - Adam; each env slot explores with its own fixed noise scale in [0.05, 0.8] (units
 #   of the action bounds); 3-step returns; LayerNorm in the critic.
-# - the budget as a replay ratio of 0.8: 64 updates of 256 per iteration of 4096 envs
-#   (about 70k updates in all), the number of updates being what the learner needs.
+# - the budget as a replay ratio of 0.8: 64 updates of 256 per iteration of 4096 envs,
+#   2.24M env steps (about 35k updates, the learning rates decaying over them): at
+#   4.48M, with the same decay spread over 70k updates, no seed of five had left the
+#   pursuit-like 70% regime after 27k updates (docs/tuning.md).
 # - TD3's stabilisers (twin critics, actor updated every 2nd step, target policy
 #   smoothing), a 2^20 uniform buffer, learning rates decaying to 10%, and the
 #   moving average of the actor (decay 0.999) as the evaluated policy: plain DDPG's
@@ -59,11 +61,11 @@ replay:
   staging_keep_fraction: 0.5
 train:
   num_envs: 4096
-  total_env_steps: 4480000
+  total_env_steps: 2240000
   steps_per_iteration: 1
   replay_ratio: 0.8
   warmup_env_steps: 6400
-  num_chunks: 40
+  num_chunks: 20
   checkpoint_every_chunks: 10
   seed: 0
   eval_episodes: 2048

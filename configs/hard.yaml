@@ -51,11 +51,11 @@ replay:
   staging_keep_fraction: 0.5
 train:
   num_envs: 4096
-  total_env_steps: 4480000
+  total_env_steps: 2240000
   steps_per_iteration: 1
   replay_ratio: 0.8
   warmup_env_steps: 6400
-  num_chunks: 40
+  num_chunks: 20
   checkpoint_every_chunks: 10
   seed: 0
   eval_episodes: 2048

@@ -1,7 +1,7 @@
-"""Ablations of the paper's design choices: each variant flips one choice of a base config.
+"""Ablations of the design choices: each variant flips one choice of a base config.
 
-    python -m uavdef_jax.ablations --out runs/ablations --seeds 0 1 \
-        --total-env-steps 1024000 --episodes 2000 [--only base tanh_critic] [--no-progress]
+    python -m uavdef_jax.ablations --out runs/ablations --seeds 0 1 2 \
+        --total-env-steps 2240000 --episodes 2000 [--only base tanh_critic] [--no-progress]
 
 Every variant trains all seeds at once (`train.py --seeds`) with the same
 budget into `<out>/<variant>/`, and its best greedy policies are evaluated on
@@ -107,7 +107,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--out", type=Path, default=Path("runs/ablations"))
     parser.add_argument("--config", type=Path, default=DEFAULT_CONFIG, help="the base config")
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1])
-    parser.add_argument("--total-env-steps", type=positive_int, default=1_024_000)
+    parser.add_argument("--total-env-steps", type=positive_int, default=2_240_000)
     parser.add_argument("--episodes", type=positive_int, default=2000,
                         help="evaluation episodes per seed")
     parser.add_argument("--only", nargs="+", choices=list(VARIANTS), default=list(VARIANTS),
