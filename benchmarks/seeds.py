@@ -121,11 +121,11 @@ def markdown_section(report: dict[str, Any], command: str) -> str:
         "",
         f"{config['seeds']} seeds of `{Path(config['config']).name}` vmapped, "
         f"{config['num_envs']} envs each, gradient updates per iteration: "
-        f"{config['updates_per_iteration']}; one timed call = {config['iterations']} learning iterations, best "
-        f"(median) of {config['repeats']}. Shared index: the iteration index passed unbatched, "
-        "as `train.py --seeds` does, so the policy-delay, target-refresh and warm-up `cond`s "
-        "stay branches. Per-seed index: read per seed, so `vmap` computes both branches. "
-        f"Both end with the same actor parameters up to "
+        f"{config['updates_per_iteration']}; one timed call = {config['iterations']} "
+        f"learning iterations, best (median) of {config['repeats']}. Shared index: the "
+        "iteration index passed unbatched, as `train.py --seeds` does, so the policy-delay, "
+        "target-refresh and warm-up `cond`s stay branches. Per-seed index: read per seed, "
+        "so `vmap` computes both branches. Both end with the same actor parameters up to "
         f"{report['max_abs_actor_param_diff']:.2g}.",
         "",
         "| index | s per call | updates/s (all seeds) |",
