@@ -148,10 +148,8 @@ def compile_pieces(trainer: Trainer, state: TrainState) -> Pieces:
                               donate_argnums=1)
 
     def learn_at(agent, replay, key, iteration):
-        rounds = (iteration - trainer.config.warmup_iterations) // (
-            trainer.config.iterations_per_update)
-        first_update = rounds * trainer.config.updates_per_iteration
-        return trainer.learn(agent, replay, key, trainer.beta(iteration), first_update)
+        return trainer.learn(agent, replay, key, trainer.beta(iteration),
+                             trainer.first_update(iteration))
 
     learn, learn_s = _compile(learn_at, state.agent, state.replay, key, np.int32(0),
                               donate_argnums=(0, 1))

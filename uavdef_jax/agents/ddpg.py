@@ -146,7 +146,11 @@ def make_optimizer(name: str, learning_rate: float, max_grad_norm: float,
     The learning rate follows `learning_rate_schedule(learning_rate,
     num_updates, lr_final_fraction)`.
     """
-    schedule = learning_rate_schedule(learning_rate, num_updates, lr_final_fraction)
+    return _optimizer(name, learning_rate_schedule(learning_rate, num_updates,
+                                                   lr_final_fraction), max_grad_norm)
+
+
+def _optimizer(name: str, schedule: optax.Schedule, max_grad_norm: float):
     base = {"rmsprop": optax.rmsprop, "adam": optax.adam, "sgd": optax.sgd}[name](schedule)
     if max_grad_norm > 0:
         return optax.chain(optax.clip_by_global_norm(max_grad_norm), base)
@@ -163,6 +167,8 @@ class DDPG:
     critic: Critic = struct.field(pytree_node=False)
     actor_optimizer: optax.GradientTransformation = struct.field(pytree_node=False)
     critic_optimizer: optax.GradientTransformation = struct.field(pytree_node=False)
+    actor_lr_schedule: optax.Schedule = struct.field(pytree_node=False)  # of actor steps
+    critic_lr_schedule: optax.Schedule = struct.field(pytree_node=False)  # of updates
 
     def init(self, key: jax.Array, obs_dim: int) -> DDPGState:
         """Fresh networks; targets start equal to (copies of) the eval networks.
@@ -221,11 +227,13 @@ class DDPG:
         A histogram critic's Q is the mean of its bin distribution.
         """
         outputs = self.critic_outputs(critic_params, obs, action)
-        if not self.config.critic_bins:
-            return outputs
+        return self._histogram_mean(outputs) if self.config.critic_bins else outputs
+
+    def _histogram_mean(self, logits: jax.Array) -> jax.Array:
+        """Mean [...] of the bin distribution softmax(logits [..., bins]) over the bin centres."""
         config = self.config
         centres = bin_centres(config.critic_v_min, config.critic_v_max, config.critic_bins)
-        return jax.nn.softmax(outputs, axis=-1) @ centres
+        return jax.nn.softmax(logits, axis=-1) @ centres
 
     def td_errors(self, state: DDPGState, batch: Transition) -> jax.Array:
         """y - Q(s, a) with the current eval critic and the target networks."""
@@ -269,8 +277,7 @@ class DDPG:
                                 config.critic_v_min, config.critic_v_max, config.critic_bins,
                                 HL_GAUSS_SIGMA_PER_BIN * width)
         cross_entropy = -jnp.sum(labels * jax.nn.log_softmax(logits, axis=-1), axis=-1)
-        q = jax.nn.softmax(logits, axis=-1) @ bin_centres(
-            config.critic_v_min, config.critic_v_max, config.critic_bins)
+        q = self._histogram_mean(logits)
         return jnp.sum(jnp.mean(weights * cross_entropy, axis=-1)), (target - q[0], q[0])
 
     def actor_loss(self, actor_params, critic_params, obs):
@@ -359,18 +366,20 @@ def make_ddpg(config: AgentConfig, action_scale: tuple[float, float],
             them, the actor's over its own steps, ceil(num_updates / policy_delay),
             so that both reach `lr_final_fraction` at the end of the run.
     """
-    actor_steps = actor_updates(num_updates, config.policy_delay)
+    actor_lr = learning_rate_schedule(config.actor_lr,
+                                      actor_updates(num_updates, config.policy_delay),
+                                      config.lr_final_fraction)
+    critic_lr = learning_rate_schedule(config.critic_lr, num_updates, config.lr_final_fraction)
     return DDPG(
         config=config,
         action_scale=tuple(float(s) for s in action_scale),
         actor=Actor(hidden=config.actor_hidden, action_scale=tuple(action_scale)),
         critic=Critic(hidden=config.critic_hidden, output=config.critic_output,
                       layer_norm=config.critic_layer_norm, num_bins=config.critic_bins),
-        actor_optimizer=make_optimizer(config.optimizer, config.actor_lr, config.max_grad_norm,
-                                       actor_steps, config.lr_final_fraction),
-        critic_optimizer=make_optimizer(config.optimizer, config.critic_lr,
-                                        config.max_grad_norm, num_updates,
-                                        config.lr_final_fraction),
+        actor_optimizer=_optimizer(config.optimizer, actor_lr, config.max_grad_norm),
+        critic_optimizer=_optimizer(config.optimizer, critic_lr, config.max_grad_norm),
+        actor_lr_schedule=actor_lr,
+        critic_lr_schedule=critic_lr,
     )
 
 

@@ -38,7 +38,6 @@ from uavdef_jax.agents.ddpg import (
     add_exploration_noise,
     average_decay,
     exploration_scales,
-    learning_rate_schedule,
     make_ddpg,
     noise_multiplier,
 )
@@ -252,6 +251,12 @@ class Trainer:
             one_update, (agent_state, replay_state), inputs)
         return agent_state, replay_state, jax.tree.map(jnp.sum, metrics)
 
+    def first_update(self, iteration: jax.Array) -> jax.Array:
+        """The run's index of the first update of learning iteration `iteration`."""
+        since_warmup = iteration - self.config.warmup_iterations
+        return (since_warmup // self.config.iterations_per_update) * (
+            self.config.updates_per_iteration)
+
     def beta(self, iteration: jax.Array) -> jax.Array:
         """Importance-sampling exponent, linear from beta_start to beta_end over the run."""
         config = self.config.replay
@@ -279,8 +284,7 @@ class Trainer:
         def learn(operands):
             agent_state, replay_state = operands
             agent_state, replay_state, metrics = self.learn(
-                agent_state, replay_state, learn_key, self.beta(index),
-                (since_warmup // period) * num_updates)
+                agent_state, replay_state, learn_key, self.beta(index), self.first_update(index))
             return agent_state, replay_state, metrics, jnp.int32(num_updates)
 
         def skip(operands):
@@ -321,18 +325,14 @@ class Trainer:
         config, agent = self.config, self.config.agent
         iteration = round(fraction * config.num_iterations)
         updates = config.updates_before(iteration)
-        critic_lr = learning_rate_schedule(agent.critic_lr, config.num_updates,
-                                           agent.lr_final_fraction)
-        actor_lr = learning_rate_schedule(
-            agent.actor_lr, actor_updates(config.num_updates, agent.policy_delay),
-            agent.lr_final_fraction)
         return {
             "updates_fraction": updates / max(config.num_updates, 1),
             "noise_multiplier": float(noise_multiplier(self.progress(iteration),
                                                        agent.noise_final_fraction)),
             "noise_mean_sigma": float(jnp.mean(self.exploration_sigma(iteration))),
-            "critic_lr": float(critic_lr(updates)),
-            "actor_lr": float(actor_lr(actor_updates(updates, agent.policy_delay))),
+            "critic_lr": float(self.agent.critic_lr_schedule(updates)),
+            "actor_lr": float(self.agent.actor_lr_schedule(
+                actor_updates(updates, agent.policy_delay))),
             "policy_average_decay": float(average_decay(updates, agent.policy_average)),
             "per_beta": float(self.beta(iteration)),
             "learning": float(iteration >= config.warmup_iterations),
