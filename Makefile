@@ -48,7 +48,7 @@ results: $(STAMP)
 	$(PY) -m uavdef_jax.sweep_eval --run-dir runs/default-seeds --num-uavs 5 --episodes 10000
 	$(PY) -m uavdef_jax.sweep_eval --run-dir runs/default-seeds --num-uavs 10 20 30 50 \
 		--episodes 2000
-	$(PY) -m uavdef_jax.ablations --out runs/ablations --seeds 0 1 2 --total-env-steps 2240000
+	$(PY) -m uavdef_jax.ablations --out runs/ablations --seeds 0 1 2 --total-env-steps 4480000
 	$(PY) train.py --config configs/hard.yaml --seeds 0 1 2 --run-dir runs/hard-seeds \
 		$$(test -f runs/hard-seeds/seed_0/config.yaml && echo --resume)
 	$(PY) -m uavdef_jax.sweep_eval --run-dir runs/hard-seeds --num-uavs 3 --episodes 10000

@@ -6,11 +6,12 @@
 #   leaving the field is never cheaper than losing the target.
 # - a linear critic with rewards scaled by 0.01 (a tanh critic cannot hold +-100).
 # - Adam; each env slot explores with its own fixed noise scale in [0.05, 0.8] (units
-#   of the action bounds); 3-step returns; LayerNorm in the critic.
+#   of the action bounds), the noise correlated over about a second (AR(1), 0.9);
+#   3-step returns; LayerNorm in the critic.
+# - a penalty of 0.001 mean(u^2) on the actor's pre-tanh output: without it the tanh
+#   saturates and each seed's throttle locks at one bound for the whole run.
 # - the budget as a replay ratio of 0.8: 64 updates of 256 per iteration of 4096 envs,
-#   2.24M env steps (about 35k updates, the learning rates decaying over them): at
-#   4.48M, with the same decay spread over 70k updates, no seed of five had left the
-#   pursuit-like 70% regime after 27k updates (docs/tuning.md).
+#   4.48M env steps (69,824 updates, the learning rates decaying over them).
 # - TD3's stabilisers (twin critics, actor updated every 2nd step, target policy
 #   smoothing), a 2^20 uniform buffer, learning rates decaying to 10%, and the
 #   moving average of the actor (decay 0.999) as the evaluated policy: plain DDPG's
@@ -34,6 +35,7 @@ agent:
   noise_sigma_min: 0.05
   noise_sigma_max: 0.8
   noise_final_fraction: 1.0
+  noise_correlation: 0.9
   n_step: 3
   critic_layer_norm: true
   critic_bins: 0
@@ -46,6 +48,7 @@ agent:
   policy_delay: 2
   target_noise_sigma: 0.2
   target_noise_clip: 0.5
+  actor_preactivation_penalty: 0.001
   policy_average: 0.999
 replay:
   kind: uniform
@@ -61,7 +64,7 @@ replay:
   staging_keep_fraction: 0.5
 train:
   num_envs: 4096
-  total_env_steps: 2240000
+  total_env_steps: 4480000
   steps_per_iteration: 1
   replay_ratio: 0.8
   warmup_env_steps: 6400

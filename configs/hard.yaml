@@ -24,6 +24,7 @@ agent:
   noise_sigma_min: 0.05
   noise_sigma_max: 0.8
   noise_final_fraction: 1.0
+  noise_correlation: 0.9
   n_step: 3
   critic_layer_norm: true
   critic_bins: 0
@@ -36,6 +37,7 @@ agent:
   policy_delay: 2
   target_noise_sigma: 0.2
   target_noise_clip: 0.5
+  actor_preactivation_penalty: 0.001
   policy_average: 0.999
 replay:
   kind: uniform
@@ -51,7 +53,7 @@ replay:
   staging_keep_fraction: 0.5
 train:
   num_envs: 4096
-  total_env_steps: 2240000
+  total_env_steps: 4480000
   steps_per_iteration: 1
   replay_ratio: 0.8
   warmup_env_steps: 6400

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -12,11 +14,14 @@ from uavdef_jax.agents import (
     add_exploration_noise,
     average_decay,
     bin_centres,
+    bounded_action,
+    correlated_noise,
     exploration_scales,
     hl_gauss_probs,
     make_ddpg,
     make_optimizer,
     noise_multiplier,
+    perturb_action,
     soft_update,
     td_target,
     weighted_squared_td,
@@ -70,6 +75,30 @@ def test_exploration_noise_is_in_units_of_the_bounds_and_clipped_to_them():
     small = add_exploration_noise(jax.random.key(1), action, jnp.full((4096, 5), 0.1), SCALE)
     assert float(jnp.std(small[..., 0])) == pytest.approx(0.2, rel=0.05)
     assert float(jnp.std(small[..., 1])) == pytest.approx(0.1, rel=0.05)
+
+
+def test_correlated_noise_by_hand_and_white_at_zero_correlation():
+    key = jax.random.key(2)
+    draw = jax.random.normal(key, (3, 2))
+    previous = jnp.array([[1.0, -2.0], [0.5, 0.0], [0.0, 3.0]])
+    np.testing.assert_allclose(correlated_noise(key, previous, 0.6), 0.6 * previous + 0.8 * draw,
+                               rtol=1e-6)
+    np.testing.assert_array_equal(correlated_noise(key, previous, 0.0), draw)
+    action = jnp.zeros((3, 2))
+    np.testing.assert_array_equal(perturb_action(action, draw, jnp.full((3,), 0.3), SCALE),
+                                  add_exploration_noise(key, action, jnp.full((3,), 0.3), SCALE))
+
+
+def test_correlated_noise_keeps_unit_variance_and_its_lag_one_correlation():
+    def advance(noise, key):
+        noise = correlated_noise(key, noise, 0.9)
+        return noise, noise
+
+    _, path = jax.lax.scan(advance, jax.random.normal(jax.random.key(3), (2048,)),
+                           jax.random.split(jax.random.key(4), 200))  # [200, 2048]
+    assert float(jnp.std(path)) == pytest.approx(1.0, abs=0.02)
+    lag_one = jnp.mean(path[1:] * path[:-1]) / jnp.mean(path**2)
+    assert float(lag_one) == pytest.approx(0.9, abs=0.01)
 
 
 @pytest.fixture(scope="module")
@@ -361,3 +390,55 @@ def test_histogram_critic_regresses_a_fixed_target():
     for _ in range(300):
         state, td, _ = update(state, batch, jnp.ones(32))
     assert float(jnp.max(jnp.abs(td))) < 0.1
+
+
+def test_the_preactivation_penalty_adds_c_mean_u_squared_and_unlocks_a_saturated_actor():
+    agent, state = _td3_agent(actor_preactivation_penalty=0.1)
+    plain = make_ddpg(dataclasses.replace(agent.config, actor_preactivation_penalty=0.0), SCALE)
+    obs = _batch(jax.random.key(11)).obs
+    # Saturate the actor: a final bias of 8 puts full throttle and full turn everywhere.
+    params = jax.tree_util.tree_map_with_path(
+        lambda path, leaf: jnp.full_like(leaf, 8.0) if "Dense_5" in str(path)
+        and "bias" in str(path) else leaf, state.actor_params)
+    u = agent.actor.apply(params, obs, squash=False)
+    np.testing.assert_allclose(agent.actor.squash(u), agent.act(params, obs), rtol=1e-6)
+    assert float(jnp.min(jnp.abs(agent.act(params, obs) / jnp.array(SCALE)))) > 0.9999
+    with_penalty = agent.actor_loss(params, state.critic_params, obs)
+    without = plain.actor_loss(params, state.critic_params, obs)
+    assert float(with_penalty - without) == pytest.approx(0.1 * float(jnp.mean(u**2)), rel=1e-5)
+    bias = lambda grads: grads["params"]["Dense_5"]["bias"]  # noqa: E731
+    saturated_grad = bias(jax.grad(plain.actor_loss)(params, state.critic_params, obs))
+    assert float(jnp.max(jnp.abs(saturated_grad))) < 1e-5  # the tanh passes no gradient
+    penalty_grad = bias(jax.grad(agent.actor_loss)(params, state.critic_params, obs))
+    # d/db_j of 0.1 * mean over [B, 2] of u^2 is 0.1 * 2 * sum_i u_ij / (2B).
+    np.testing.assert_allclose(penalty_grad, 0.1 * jnp.mean(u, axis=0), rtol=1e-3)
+
+
+def test_bounded_action_clips_and_inverts_the_gradient_by_hand():
+    u = jnp.array([-1.5, -0.5, 0.0, 0.5, 1.5, 1.5])
+    upstream = jnp.array([1.0, 1.0, -2.0, -1.0, -1.0, 1.0])  # dL/da; descent moves u by -g
+    np.testing.assert_array_equal(bounded_action(u), [-1.0, -0.5, 0.0, 0.5, 1.0, 1.0])
+    _, pullback = jax.vjp(bounded_action, u)
+    # lowering u (g > 0) scales by (u + 1) / 2, raising it (g < 0) by (1 - u) / 2
+    np.testing.assert_allclose(pullback(upstream)[0],
+                               [-0.25, 0.25, -1.0, -0.25, 0.25, 1.25], rtol=1e-6)
+
+
+def test_a_clip_actor_acts_within_the_bounds_and_learns_through_them():
+    agent, state = _td3_agent(actor_output="clip")
+    obs = _batch(jax.random.key(12)).obs
+    # Push every output far past the upper bound: the action sits at the bound ...
+    params = jax.tree_util.tree_map_with_path(
+        lambda path, leaf: jnp.full_like(leaf, 3.0) if "Dense_5" in str(path)
+        and "bias" in str(path) else leaf, state.actor_params)
+    np.testing.assert_allclose(agent.act(params, obs), jnp.broadcast_to(jnp.array(SCALE),
+                                                                         (32, 2)))
+    # ... and, whatever Q prefers, the gradient is alive and steps back inside.
+    u = agent.actor.apply(params, obs, squash=False)
+    grad = jax.grad(agent.actor_loss)(params, state.critic_params, obs)
+    dq_da = jax.grad(lambda a: jnp.mean(agent.q_value(state.critic_params, obs, a)))(
+        agent.act(params, obs)) * jnp.array(SCALE)
+    room = jnp.where(dq_da > 0, 1.0 - u, u + 1.0) / 2.0  # negative past the bound
+    np.testing.assert_allclose(grad["params"]["Dense_5"]["bias"],
+                               -jnp.sum(dq_da * room, axis=0), rtol=1e-4, atol=1e-7)
+    assert np.all(np.asarray(dq_da * room) < 0)  # a descent step lowers every u

@@ -46,6 +46,16 @@ def test_summary_counts_add_up(success_rates):
         assert summary["success_rate"] == wins / EPISODES
 
 
+def test_actions_at_bound_tell_bang_bang_from_interior_control(success_rates):
+    at_bound = {name: s["actions_at_bound"] for name, s in success_rates.items()}
+    assert at_bound["pursuit"]["a_par"] == 1.0  # full throttle on every cycle
+    assert at_bound["intercept"]["a_par"] == 1.0  # full throttle, then full brake
+    assert 0.2 < at_bound["intercept"]["a_perp"] < 0.8  # full turns, then fine steering
+    # uniform in [-b, b]: P(|a| >= 0.99 b) = 0.01
+    assert at_bound["random"]["a_par"] == pytest.approx(0.01, abs=0.003)
+    assert at_bound["random"]["a_perp"] == pytest.approx(0.01, abs=0.003)
+
+
 def test_decode_observation_recovers_physical_units(env_and_params):
     env, params = env_and_params
     obs, state = env.reset(jax.random.key(0), params)

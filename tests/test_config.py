@@ -70,6 +70,8 @@ def test_overrides_are_parsed_as_yaml_and_typed():
     ({"agent": {"critic_bins": 51, "critic_output": "tanh"}}, "agent.critic_output"),
     ({"agent": {"noise_sigma_min": 0.5, "noise_sigma_max": 0.2}}, "agent.noise_sigma_min"),
     ({"agent": {"noise_final_fraction": 1.5}}, "agent.noise_final_fraction"),
+    ({"agent": {"noise_correlation": 1.0}}, "agent.noise_correlation"),
+    ({"agent": {"noise_correlation": -0.1}}, "agent.noise_correlation"),
     ({"train": {"replay_ratio": -1}}, "train.replay_ratio"),
     ({"train": {"num_chunks": 0}}, "train.num_chunks"),
     ({"train": {"updates_per_iteration": 1}}, "train.updates_per_iteration"),

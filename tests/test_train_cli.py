@@ -98,8 +98,9 @@ def test_uniform_replay_runs_checkpoint_and_resume(tmp_path):
 
 
 def test_a_run_with_the_new_learner_options_resumes_exactly(tmp_path):
-    """The n-step window, the histogram critic and LayerNorm survive a checkpoint."""
+    """The n-step window, AR(1) noise, the histogram critic and LayerNorm survive a checkpoint."""
     options = ["--set", "agent.n_step=3", "--set", "agent.critic_bins=11",
+               "--set", "agent.noise_correlation=0.8",
                "--set", "agent.critic_output=linear", "--set", "agent.critic_layer_norm=true",
                "--set", "agent.noise_final_fraction=0.5", "--set", "agent.noise_sigma_min=0.1"]
     whole, split = tmp_path / "whole", tmp_path / "split"

@@ -8,7 +8,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from uavdef_jax.agents import DDPG, Transition, make_ddpg
+from uavdef_jax.agents import DDPG, Transition, make_ddpg, perturb_action
 from uavdef_jax.config import AgentConfig, config_from_dict
 from uavdef_jax.replay import make_uniform_replay
 from uavdef_jax.training.program import make_train, make_trainer
@@ -202,3 +202,25 @@ def test_n_step_transitions_in_the_program_sum_the_rewards_ahead():
     np.testing.assert_array_equal(obs[2:], obs1[:-2])
     expected = r1[:-2] + 0.5 * r1[1:-1] + 0.25 * r1[2:]
     np.testing.assert_allclose(reward[2:][ongoing], expected[ongoing], rtol=1e-5, atol=1e-6)
+
+
+def test_correlated_exploration_noise_is_carried_and_drives_the_actions():
+    config = _config(agent={"noise_correlation": 0.9, "noise_sigma_min": 0.1,
+                            "noise_sigma_max": 0.3},
+                     train={"steps_per_iteration": 1, "num_envs": 64, "total_env_steps": 64 * 120,
+                            "warmup_env_steps": 64 * 10})
+    trainer = make_trainer(config)
+    state = trainer.init(jax.random.key(10))
+    assert state.noise.shape == (64, 5, 2) and not np.any(state.noise)
+    collect = jax.jit(trainer.collect)
+    first, transitions = collect(state, jax.random.key(11), jnp.int32(0))[:2]
+    second = collect(first, jax.random.key(12), jnp.int32(1))[0]
+    greedy = trainer.agent.act(state.agent.actor_params, transitions.obs[0])
+    sigma = trainer.exploration_sigma(jnp.int32(0))
+    expected = perturb_action(greedy, first.noise, sigma[:, None], trainer.agent.action_scale)
+    np.testing.assert_allclose(transitions.action[0], expected, rtol=1e-6, atol=1e-6)
+    # From zeros the first draw has std sqrt(1 - 0.81); the next keeps 0.9 of it.
+    assert float(jnp.std(first.noise)) == pytest.approx(np.sqrt(0.19), rel=0.1)
+    kept = jnp.sum(first.noise * second.noise) / jnp.sum(first.noise**2)
+    assert float(kept) == pytest.approx(0.9, abs=0.1)
+    assert make_trainer(_config()).init(jax.random.key(10)).noise is None

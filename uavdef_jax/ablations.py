@@ -1,7 +1,7 @@
 """Ablations of the design choices: each variant flips one choice of a base config.
 
     python -m uavdef_jax.ablations --out runs/ablations --seeds 0 1 2 \
-        --total-env-steps 2240000 --episodes 2000 [--only base tanh_critic] [--no-progress]
+        --total-env-steps 4480000 --episodes 2000 [--only base tanh_critic] [--no-progress]
 
 Every variant trains all seeds at once (`train.py --seeds`) with the same
 budget into `<out>/<variant>/`, and its best greedy policies are evaluated on
@@ -49,6 +49,10 @@ VARIANTS: dict[str, tuple[str, tuple[str, ...]]] = {
     "one_noise_scale": ("every env slot explores with the mean scale 0.425 instead of its own "
                         "in [0.05, 0.8]",
                         ("agent.noise_sigma_min=0.425", "agent.noise_sigma_max=0.425")),
+    "white_noise": ("uncorrelated exploration noise instead of AR(1) with rho 0.9",
+                    ("agent.noise_correlation=0.0",)),
+    "no_preactivation_penalty": ("no penalty on the actor's pre-tanh output (it saturates)",
+                                 ("agent.actor_preactivation_penalty=0.0",)),
     "plain_ddpg": ("plain DDPG: one critic, actor every update, no target smoothing, "
                    "no policy average",
                    ("agent.twin_critics=false", "agent.policy_delay=1",
@@ -107,7 +111,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--out", type=Path, default=Path("runs/ablations"))
     parser.add_argument("--config", type=Path, default=DEFAULT_CONFIG, help="the base config")
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1])
-    parser.add_argument("--total-env-steps", type=positive_int, default=2_240_000)
+    parser.add_argument("--total-env-steps", type=positive_int, default=4_480_000)
     parser.add_argument("--episodes", type=positive_int, default=2000,
                         help="evaluation episodes per seed")
     parser.add_argument("--only", nargs="+", choices=list(VARIANTS), default=list(VARIANTS),

@@ -56,6 +56,10 @@ class AgentConfig:
     """DDPG with one actor and one critic shared by all UAVs (MODEL.md).
 
     actor_hidden / critic_hidden: hidden layer widths (ReLU).
+    actor_output: how the actor's output u becomes an action within the
+        bounds: ``tanh`` (the paper's) or ``clip`` (clip(u, -1, 1), trained
+        through inverted gradients, `agents.bounded_action`, so that
+        bang-bang actions are reachable and never lock).
     critic_output: ``tanh`` (the paper's bounded Q) or ``linear``.
     optimizer: ``rmsprop`` (the paper's), ``adam`` or ``sgd``; lr per network.
     gamma: discount per 0.1 s cycle.
@@ -68,6 +72,11 @@ class AgentConfig:
     noise_final_fraction: every slot's scale decays linearly over training
         (global progress, the fraction of the run's env steps done) to this
         fraction of itself (1: constant).
+    noise_correlation: rho of the exploration noise, an AR(1) process per UAV
+        and action component with unit variance, eps_t = rho eps_{t-1} +
+        sqrt(1 - rho^2) N(0, 1), in [0, 1): 0 is white noise; rho keeps a
+        push for about 1 / (1 - rho) cycles (0.9: one second), so that
+        sustained manoeuvres such as braking get explored.
     n_step: the TD target bootstraps after n env steps, summing the n
         discounted rewards between; it stops at the episode's end (no
         bootstrap after a termination, a bootstrap from the pre-reset
@@ -87,6 +96,10 @@ class AgentConfig:
     target_noise_sigma / target_noise_clip: std and clip of the Gaussian noise
         added to the target action in the TD target (target policy smoothing,
         TD3), in units of the action bounds; 0 disables it.
+    actor_preactivation_penalty: c in the actor loss -Q + c mean(u^2), u the
+        pre-tanh output (0: none). Without it the tanh saturates: the actions
+        lock at a bound (for example full throttle for whole episodes) where
+        the policy gradient through the tanh vanishes.
     policy_average: decay d of the exponential moving average of the actor
         that is evaluated and saved as the policy, theta_bar <- d_t theta_bar +
         (1 - d_t) theta after update t, with d_t = min(d, (1 + t) / (10 + t))
@@ -96,6 +109,7 @@ class AgentConfig:
 
     actor_hidden: tuple[int, ...] = (100, 100, 300, 100, 10)
     critic_hidden: tuple[int, ...] = (100, 300, 100, 10)
+    actor_output: Literal["tanh", "clip"] = "tanh"
     critic_output: Literal["tanh", "linear"] = "tanh"
     optimizer: Literal["rmsprop", "adam", "sgd"] = "rmsprop"
     actor_lr: float = 1e-4
@@ -106,6 +120,7 @@ class AgentConfig:
     noise_sigma_min: float = 0.75
     noise_sigma_max: float = 0.75
     noise_final_fraction: float = 0.78
+    noise_correlation: float = 0.0
     n_step: int = 1
     critic_layer_norm: bool = False
     critic_bins: int = 0
@@ -118,6 +133,7 @@ class AgentConfig:
     policy_delay: int = 1
     target_noise_sigma: float = 0.0
     target_noise_clip: float = 0.5
+    actor_preactivation_penalty: float = 0.0
     policy_average: float = 0.0
 
 
@@ -275,7 +291,7 @@ _POSITIVE = {
 _NON_NEGATIVE = {
     "agent.noise_sigma_max", "agent.noise_sigma_min", "agent.critic_bins",
     "agent.max_grad_norm", "replay.alpha",
-    "agent.target_noise_sigma", "agent.target_noise_clip",
+    "agent.target_noise_sigma", "agent.target_noise_clip", "agent.actor_preactivation_penalty",
     "replay.b", "replay.beta_start", "replay.beta_end", "train.replay_ratio",
     "train.warmup_env_steps", "train.seed", "train.greedy_eval_episodes",
 }
@@ -341,6 +357,8 @@ def _check_range(name: str, value: Any) -> None:
         raise ConfigError(f"{name}={value!r} is invalid: must be in [0, 1]")
     if name in ("agent.actor_hidden", "agent.critic_hidden") and min(value) < 1:
         raise ConfigError(f"{name}={list(value)!r} is invalid: widths must be >= 1")
+    if name == "agent.noise_correlation" and not 0 <= value < 1:
+        raise ConfigError(f"{name}={value!r} is invalid: must be in [0, 1)")
     if name == "replay.staging_keep_fraction" and not 0 < value <= 1:
         raise ConfigError(f"{name}={value!r} is invalid: must be in (0, 1]")
 

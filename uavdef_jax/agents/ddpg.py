@@ -120,9 +120,54 @@ def add_exploration_noise(key, action, sigma, action_scale):
     action: [..., 2] physical units; sigma (units of the action bounds)
     broadcasts against action[..., 0] (one std per UAV or env).
     """
+    unit_noise = jax.random.normal(key, action.shape, action.dtype)
+    return perturb_action(action, unit_noise, sigma, action_scale)
+
+
+def perturb_action(action, unit_noise, sigma, action_scale):
+    """action + unit_noise * sigma * action_scale, clipped to +-action_scale.
+
+    unit_noise: [..., 2] with unit std; sigma as in `add_exploration_noise`.
+    """
     bound = jnp.asarray(action_scale, action.dtype)
-    noise = jax.random.normal(key, action.shape, action.dtype) * sigma[..., None] * bound
-    return jnp.clip(action + noise, -bound, bound)
+    return jnp.clip(action + unit_noise * sigma[..., None] * bound, -bound, bound)
+
+
+def correlated_noise(key, previous, correlation: float):
+    """Next value of a unit-variance AR(1) process: rho * previous + sqrt(1 - rho^2) * N(0, 1).
+
+    previous: any shape. Started from zeros or from N(0, 1), every value keeps
+    std at most 1; the correlation time is dt / (1 - rho) (rho = 0: white noise,
+    the same draws as `add_exploration_noise` with the same key).
+    """
+    innovation = jax.random.normal(key, previous.shape, previous.dtype)
+    return correlation * previous + jnp.sqrt(1.0 - correlation**2) * innovation
+
+
+@jax.custom_vjp
+def bounded_action(preactivation):
+    """clip(u, -1, 1), with the inverted gradients of Hausknecht & Stone (2016).
+
+    The gradient g of a loss with respect to the action is passed to u scaled
+    by the room left in the direction a descent step moves u: (1 - u) / 2 when
+    it raises u (g < 0), (u + 1) / 2 when it lowers u. A bound is approached
+    ever more slowly, is never passed for long (beyond it the scale turns
+    negative) and, unlike a saturated tanh, never stops the gradient that
+    leads back inside.
+    """
+    return jnp.clip(preactivation, -1.0, 1.0)
+
+
+def _bounded_action_forward(preactivation):
+    return jnp.clip(preactivation, -1.0, 1.0), preactivation
+
+
+def _bounded_action_backward(preactivation, gradient):
+    room = jnp.where(gradient < 0, 1.0 - preactivation, preactivation + 1.0) / 2.0
+    return (gradient * room,)
+
+
+bounded_action.defvjp(_bounded_action_forward, _bounded_action_backward)
 
 
 def learning_rate_schedule(learning_rate: float, num_updates: int = 0,
@@ -281,8 +326,23 @@ class DDPG:
         return jnp.sum(jnp.mean(weights * cross_entropy, axis=-1)), (target - q[0], q[0])
 
     def actor_loss(self, actor_params, critic_params, obs):
-        """-mean Q(s, mu(s)): the deterministic policy gradient."""
-        return -jnp.mean(self.q_value(critic_params, obs, self.act(actor_params, obs)))
+        """-mean Q(s, mu(s)) (the deterministic policy gradient) + c mean(u^2).
+
+        u [..., 2] is the actor's raw output and c `actor_preactivation_penalty`:
+        the penalty keeps a tanh actor out of saturation, where its gradient
+        vanishes and an action stuck at a bound could no longer move. A
+        ``clip`` actor's gradient goes through `bounded_action` instead.
+        """
+        preactivation = self.actor.apply(actor_params, obs, squash=False)
+        if self.config.actor_output == "clip":
+            action = bounded_action(preactivation) * jnp.asarray(self.action_scale)
+        else:
+            action = self.actor.squash(preactivation)
+        loss = -jnp.mean(self.q_value(critic_params, obs, action))
+        penalty = self.config.actor_preactivation_penalty
+        if penalty > 0:
+            loss = loss + penalty * jnp.mean(preactivation**2)
+        return loss
 
     def _actor_step(self, state: DDPGState, critic_params: Params, obs: jax.Array):
         """(actor loss, new actor params, new actor optimiser state)."""
@@ -373,7 +433,8 @@ def make_ddpg(config: AgentConfig, action_scale: tuple[float, float],
     return DDPG(
         config=config,
         action_scale=tuple(float(s) for s in action_scale),
-        actor=Actor(hidden=config.actor_hidden, action_scale=tuple(action_scale)),
+        actor=Actor(hidden=config.actor_hidden, action_scale=tuple(action_scale),
+                    output=config.actor_output),
         critic=Critic(hidden=config.critic_hidden, output=config.critic_output,
                       layer_norm=config.critic_layer_norm, num_bins=config.critic_bins),
         actor_optimizer=_optimizer(config.optimizer, actor_lr, config.max_grad_norm),

@@ -27,21 +27,32 @@ def _symmetric_uniform(scale: float):
 class Actor(nn.Module):
     """Observation [..., obs_dim] -> action [..., 2] in physical units.
 
-    ReLU hidden layers, tanh output scaled to the action bounds
-    (a_par in [-action_scale[0], +], a_perp in [-action_scale[1], +]).
+    ReLU hidden layers; the output u [..., 2] becomes an action within the
+    bounds (a_par in [-action_scale[0], +], a_perp in [-action_scale[1], +])
+    by `output`: ``tanh`` (the paper's, tanh(u) * bounds) or ``clip``
+    (clip(u, -1, 1) * bounds). With `squash=False` it returns u itself.
     """
 
     hidden: Sequence[int]
     action_scale: Sequence[float]
+    output: str = "tanh"
 
     @nn.compact
-    def __call__(self, obs: jnp.ndarray) -> jnp.ndarray:
+    def __call__(self, obs: jnp.ndarray, squash: bool = True) -> jnp.ndarray:
         x = obs
         for width in self.hidden:
             x = nn.relu(nn.Dense(width)(x))
         x = nn.Dense(len(self.action_scale), kernel_init=_symmetric_uniform(
             FINAL_LAYER_INIT_SCALE))(x)
-        return jnp.tanh(x) * jnp.asarray(self.action_scale, jnp.float32)
+        return self.squash(x) if squash else x
+
+    def squash(self, preactivation: jnp.ndarray) -> jnp.ndarray:
+        """The action of output u, in physical units: tanh(u) or clip(u, -1, 1) times the bounds."""
+        if self.output == "clip":
+            bounded = jnp.clip(preactivation, -1.0, 1.0)
+        else:
+            bounded = jnp.tanh(preactivation)
+        return bounded * jnp.asarray(self.action_scale, jnp.float32)
 
 
 class Critic(nn.Module):

@@ -14,6 +14,8 @@ from uavdef_jax.env.draws import sample_step_draws
 from uavdef_jax.env.environment import UAVDefenseEnv
 from uavdef_jax.env.params import EnvParams
 
+AT_BOUND = 0.99  # an action component this close to its bound counts as at the bound
+
 
 class EpisodeOutcomes(NamedTuple):
     """The first episode of every env slot."""
@@ -22,6 +24,7 @@ class EpisodeOutcomes(NamedTuple):
     guidance: np.ndarray  # [E] int32, 0 pure pursuit, 1 collision course
     length: np.ndarray  # [E] int32, cycles
     crashes: np.ndarray  # [E] int32, UAVs outside the field at the end
+    at_bound: np.ndarray  # [E, 2] float, share of the UAV-cycles with a_par, a_perp at a bound
 
 
 class Trajectory(NamedTuple):
@@ -39,24 +42,30 @@ class Trajectory(NamedTuple):
 
 def play_first_episodes(env: UAVDefenseEnv, act, params: EnvParams, key: jax.Array,
                         num_episodes: int) -> tuple[jax.Array, ...]:
-    """Traceable core of `run_episodes`: (outcome, guidance, length, crashes), each [E].
+    """Traceable core of `run_episodes`: (outcome, guidance, length, crashes), each [E],
+    and at_bound [E, 2], the count of UAV-cycles whose a_par and a_perp were at a bound.
 
     `act(key, obs [E, N, D]) -> action [E, N, 2]` acts on all episodes at once;
     it may close over traced values (e.g. network parameters inside a jitted
-    training program).
+    training program). An action component counts as at a bound when its
+    magnitude is at least `AT_BOUND` of the bound (or beyond it: the env clips).
     """
     reset_keys = jax.random.split(key, num_episodes + 1)
     obs, state = jax.vmap(env.reset, (0, None))(reset_keys[1:], params)
     zeros = jnp.zeros(num_episodes, jnp.int32)
     step = jax.vmap(env.step, (0, 0, 0, None))
+    bound = jnp.stack([params.accel_tangential_max, params.accel_normal_max])
 
     def not_all_done(carry):
         return ~jnp.all(carry[3])
 
     def body(carry):
-        obs, state, key, done, outcome, guidance, length, crashes = carry
+        obs, state, key, done, outcome, guidance, length, crashes, at_bound = carry
         key, act_key, step_key = jax.random.split(key, 3)
         action = act(act_key, obs)
+        near_bound = jnp.abs(action) >= AT_BOUND * bound  # [E, N, 2]
+        at_bound = at_bound + jnp.where(done[:, None], 0,
+                                        jnp.sum(near_bound, axis=1, dtype=jnp.int32))
         obs, state, _, terminated, truncated, info = step(
             jax.random.split(step_key, num_episodes), state, action, params
         )
@@ -65,9 +74,10 @@ def play_first_episodes(env: UAVDefenseEnv, act, params: EnvParams, key: jax.Arr
         guidance = jnp.where(ends_now, info["guidance"], guidance)
         length = jnp.where(ends_now, info["episode_length"], length)
         crashes = jnp.where(ends_now, jnp.sum(info["crashed"], axis=-1), crashes)
-        return obs, state, key, done | ends_now, outcome, guidance, length, crashes
+        return obs, state, key, done | ends_now, outcome, guidance, length, crashes, at_bound
 
-    init = (obs, state, reset_keys[0], zeros.astype(bool), zeros, zeros, zeros, zeros)
+    init = (obs, state, reset_keys[0], zeros.astype(bool), zeros, zeros, zeros, zeros,
+            jnp.zeros((num_episodes, 2), jnp.int32))
     return jax.lax.while_loop(not_all_done, body, init)[4:]
 
 
@@ -89,8 +99,10 @@ def run_episodes(
     """
     if num_episodes < 1:
         raise ValueError(f"num_episodes={num_episodes} must be >= 1")
-    arrays = _first_episodes(env, policy, params, key, num_episodes)
-    return EpisodeOutcomes(*(np.asarray(a) for a in arrays))
+    *arrays, at_bound = (np.asarray(a) for a in _first_episodes(env, policy, params, key,
+                                                                  num_episodes))
+    uav_cycles = arrays[2][:, None] * params.num_uavs
+    return EpisodeOutcomes(*arrays, at_bound=at_bound / uav_cycles)
 
 
 @partial(jax.jit, static_argnames=("env", "policy", "num_steps"))

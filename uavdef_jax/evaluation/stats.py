@@ -39,9 +39,24 @@ def _summary(outcome: np.ndarray, length: np.ndarray, crashes: np.ndarray) -> di
     }
 
 
+def _actions_at_bound(at_bound: np.ndarray) -> dict:
+    """Mean over episodes [E, 2] of the share of UAV-cycles at a bound; None without episodes."""
+    if not len(at_bound):
+        return {"a_par": None, "a_perp": None}
+    a_par, a_perp = np.mean(at_bound, axis=0)
+    return {"a_par": float(a_par), "a_perp": float(a_perp)}
+
+
 def summarize_outcomes(outcomes) -> dict:
-    """Overall and per-guidance-law summary of `EpisodeOutcomes` (JSON-ready)."""
+    """Overall and per-guidance-law summary of `EpisodeOutcomes` (JSON-ready).
+
+    `actions_at_bound` is the mean over episodes of the share of UAV-cycles
+    whose a_par (a_perp) was within 1% of its bound: a policy near 1 is
+    bang-bang in that component, and a learned one stuck there has usually
+    saturated its tanh (docs/tuning.md).
+    """
     summary = _summary(outcomes.outcome, outcomes.length, outcomes.crashes)
+    summary["actions_at_bound"] = _actions_at_bound(outcomes.at_bound)
     summary["per_guidance"] = {
         name: _summary(*(a[outcomes.guidance == code]
                          for a in (outcomes.outcome, outcomes.length, outcomes.crashes)))

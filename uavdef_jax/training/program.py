@@ -37,9 +37,11 @@ from uavdef_jax.agents.ddpg import (
     actor_updates,
     add_exploration_noise,
     average_decay,
+    correlated_noise,
     exploration_scales,
     make_ddpg,
     noise_multiplier,
+    perturb_action,
 )
 from uavdef_jax.config import Config
 from uavdef_jax.env.environment import UAVDefenseEnv
@@ -73,6 +75,7 @@ class TrainState:
     key: jax.Array  # PRNG key of the next iteration
     iteration: jax.Array  # [] int32, iterations done
     window: Step | None = None  # the last n_step env steps [n, num_envs, num_uavs, ...] (n > 1)
+    noise: jax.Array | None = None  # [num_envs, num_uavs, 2] unit AR(1) exploration noise (rho > 0)
 
 
 class IterationMetrics(NamedTuple):
@@ -124,6 +127,9 @@ class Trainer:
                           next_obs=jnp.zeros(shape + (obs_dim,), jnp.float32),
                           terminated=jnp.zeros(shape, jnp.float32),
                           done=jnp.zeros(shape, jnp.float32))
+        noise = None
+        if self.config.agent.noise_correlation > 0:
+            noise = jnp.zeros((num_envs, self.env_params.num_uavs, 2), jnp.float32)
         return TrainState(
             agent=self.agent.init(agent_key, obs_dim),
             replay=self.replay.init(example),
@@ -133,6 +139,7 @@ class Trainer:
             key=next_key,
             iteration=jnp.zeros((), jnp.int32),
             window=window,
+            noise=noise,
         )
 
     def exploration_sigma(self, iteration: jax.Array) -> jax.Array:
@@ -153,7 +160,8 @@ class Trainer:
         metrics summed over the cycles). With `n_step` n > 1 the transition of
         a cycle is the n-step one that starts n - 1 cycles earlier; the first
         n - 1 cycles of a run, whose windows are not yet full, store their
-        1-step transitions instead.
+        1-step transitions instead. With `noise_correlation` > 0 the unit
+        exploration noise advances as an AR(1) process carried in `state.noise`.
         """
         num_envs = self.config.train.num_envs
         steps_per_iteration = self.config.train.steps_per_iteration
@@ -161,14 +169,19 @@ class Trainer:
         n_step = self.agent.config.n_step
         step = jax.vmap(self.env.step, (0, 0, 0, None))
         sigma = self.exploration_sigma(iteration)
+        correlation = self.agent.config.noise_correlation
 
         def one_cycle(carry, inputs):
-            env_state, obs, episode_return, window = carry
+            env_state, obs, episode_return, window, noise = carry
             cycle_key, cycle = inputs
             noise_key, step_key = jax.random.split(cycle_key)
             greedy = self.agent.act(state.agent.actor_params, obs)
-            action = add_exploration_noise(noise_key, greedy, sigma[:, None],
-                                           self.agent.action_scale)
+            if noise is None:
+                action = add_exploration_noise(noise_key, greedy, sigma[:, None],
+                                               self.agent.action_scale)
+            else:
+                noise = correlated_noise(noise_key, noise, correlation)
+                action = perturb_action(greedy, noise, sigma[:, None], self.agent.action_scale)
             next_obs, env_state, reward, terminated, truncated, info = step(
                 jax.random.split(step_key, num_envs), env_state, action, self.env_params)
             done = terminated | truncated
@@ -195,15 +208,15 @@ class Trainer:
                 jnp.sum(outcome_one_hot, axis=0, dtype=jnp.int32),
             )
             episode_return = jnp.where(done, 0.0, episode_return)
-            return (env_state, next_obs, episode_return, window), (transition, metrics)
+            return (env_state, next_obs, episode_return, window, noise), (transition, metrics)
 
         keys = jax.random.split(key, steps_per_iteration)
         cycles = iteration * steps_per_iteration + jnp.arange(steps_per_iteration)
-        (env_state, obs, episode_return, window), (transitions, metrics) = jax.lax.scan(
-            one_cycle, (state.env_state, state.obs, state.episode_return, state.window),
-            (keys, cycles))
+        carry = (state.env_state, state.obs, state.episode_return, state.window, state.noise)
+        (env_state, obs, episode_return, window, noise), (transitions, metrics) = (
+            jax.lax.scan(one_cycle, carry, (keys, cycles)))
         state = state.replace(env_state=env_state, obs=obs, episode_return=episode_return,
-                              window=window)
+                              window=window, noise=noise)
         return state, transitions, (*jax.tree.map(lambda m: jnp.sum(m, axis=0), metrics),
                                     jnp.mean(sigma))
 
