@@ -9,7 +9,6 @@ from uavdef_jax.agents.ddpg import (
     add_exploration_noise,
     average_decay,
     bin_centres,
-    bounded_action,
     correlated_noise,
     exploration_scales,
     hl_gauss_probs,
@@ -22,7 +21,7 @@ from uavdef_jax.agents.ddpg import (
     td_target,
     weighted_squared_td,
 )
-from uavdef_jax.agents.networks import Actor, Critic
+from uavdef_jax.agents.networks import Actor, Critic, bounded_action
 
 __all__ = [
     "DDPG", "Actor", "Critic", "DDPGState", "Transition", "UpdateMetrics",

@@ -144,32 +144,6 @@ def correlated_noise(key, previous, correlation: float):
     return correlation * previous + jnp.sqrt(1.0 - correlation**2) * innovation
 
 
-@jax.custom_vjp
-def bounded_action(preactivation):
-    """clip(u, -1, 1), with the inverted gradients of Hausknecht & Stone (2016).
-
-    The gradient g of a loss with respect to the action is passed to u scaled
-    by the room left in the direction a descent step moves u: (1 - u) / 2 when
-    it raises u (g < 0), (u + 1) / 2 when it lowers u. A bound is approached
-    ever more slowly, is never passed for long (beyond it the scale turns
-    negative) and, unlike a saturated tanh, never stops the gradient that
-    leads back inside.
-    """
-    return jnp.clip(preactivation, -1.0, 1.0)
-
-
-def _bounded_action_forward(preactivation):
-    return jnp.clip(preactivation, -1.0, 1.0), preactivation
-
-
-def _bounded_action_backward(preactivation, gradient):
-    room = jnp.where(gradient < 0, 1.0 - preactivation, preactivation + 1.0) / 2.0
-    return (gradient * room,)
-
-
-bounded_action.defvjp(_bounded_action_forward, _bounded_action_backward)
-
-
 def learning_rate_schedule(learning_rate: float, num_updates: int = 0,
                            lr_final_fraction: float = 1.0):
     """Learning rate as a function of the optimiser's step count.
@@ -334,10 +308,7 @@ class DDPG:
         ``clip`` actor's gradient goes through `bounded_action` instead.
         """
         preactivation = self.actor.apply(actor_params, obs, squash=False)
-        if self.config.actor_output == "clip":
-            action = bounded_action(preactivation) * jnp.asarray(self.action_scale)
-        else:
-            action = self.actor.squash(preactivation)
+        action = self.actor.squash(preactivation)
         loss = -jnp.mean(self.q_value(critic_params, obs, action))
         penalty = self.config.actor_preactivation_penalty
         if penalty > 0:

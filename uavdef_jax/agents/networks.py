@@ -9,6 +9,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 import flax.linen as nn
+import jax
 import jax.numpy as jnp
 
 # Uniform init of the output layers, as in DDPG: actions start near zero, Q near zero.
@@ -24,13 +25,40 @@ def _symmetric_uniform(scale: float):
     return init
 
 
+@jax.custom_vjp
+def bounded_action(preactivation):
+    """clip(u, -1, 1), with the inverted gradients of Hausknecht & Stone (2016).
+
+    The gradient g of a loss with respect to the action is passed to u scaled
+    by the room left in the direction a descent step moves u: (1 - u) / 2 when
+    it raises u (g < 0), (u + 1) / 2 when it lowers u. A bound is approached
+    ever more slowly, is never passed for long (beyond it the scale turns
+    negative) and, unlike a saturated tanh, never stops the gradient that
+    leads back inside.
+    """
+    return jnp.clip(preactivation, -1.0, 1.0)
+
+
+def _bounded_action_forward(preactivation):
+    return jnp.clip(preactivation, -1.0, 1.0), preactivation
+
+
+def _bounded_action_backward(preactivation, gradient):
+    room = jnp.where(gradient < 0, 1.0 - preactivation, preactivation + 1.0) / 2.0
+    return (gradient * room,)
+
+
+bounded_action.defvjp(_bounded_action_forward, _bounded_action_backward)
+
+
 class Actor(nn.Module):
     """Observation [..., obs_dim] -> action [..., 2] in physical units.
 
     ReLU hidden layers; the output u [..., 2] becomes an action within the
     bounds (a_par in [-action_scale[0], +], a_perp in [-action_scale[1], +])
     by `output`: ``tanh`` (the paper's, tanh(u) * bounds) or ``clip``
-    (clip(u, -1, 1) * bounds). With `squash=False` it returns u itself.
+    (clip(u, -1, 1) * bounds, differentiated by `bounded_action`'s inverted
+    gradients). With `squash=False` it returns u itself.
     """
 
     hidden: Sequence[int]
@@ -49,7 +77,7 @@ class Actor(nn.Module):
     def squash(self, preactivation: jnp.ndarray) -> jnp.ndarray:
         """The action of output u, in physical units: tanh(u) or clip(u, -1, 1) times the bounds."""
         if self.output == "clip":
-            bounded = jnp.clip(preactivation, -1.0, 1.0)
+            bounded = bounded_action(preactivation)
         else:
             bounded = jnp.tanh(preactivation)
         return bounded * jnp.asarray(self.action_scale, jnp.float32)

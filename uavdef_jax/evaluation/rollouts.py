@@ -99,10 +99,10 @@ def run_episodes(
     """
     if num_episodes < 1:
         raise ValueError(f"num_episodes={num_episodes} must be >= 1")
-    *arrays, at_bound = (np.asarray(a) for a in _first_episodes(env, policy, params, key,
-                                                                  num_episodes))
-    uav_cycles = arrays[2][:, None] * params.num_uavs
-    return EpisodeOutcomes(*arrays, at_bound=at_bound / uav_cycles)
+    outcome, guidance, length, crashes, at_bound = (
+        np.asarray(a) for a in _first_episodes(env, policy, params, key, num_episodes))
+    return EpisodeOutcomes(outcome, guidance, length, crashes,
+                           at_bound=at_bound / (length[:, None] * params.num_uavs))
 
 
 @partial(jax.jit, static_argnames=("env", "policy", "num_steps"))
