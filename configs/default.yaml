@@ -4,6 +4,10 @@
 # - shaping: approach_coef 0 and threat_coef 2 drop the pull to fly straight at
 #   the enemy (it teaches pure pursuit, ~70% success); crash_reward -100 so that
 #   leaving the field is never cheaper than losing the target.
+# - both networks read the observation followed by its relative geometry in each
+#   UAV's heading frame (agent.observation_features: body_frame): with the raw
+#   world-frame observation alone, 3 seeds were at 0.81-0.83 greedy success where
+#   they were at 0.98-0.99 with it, after the same 1.23M env steps.
 # - a linear critic with rewards scaled by 0.01 (a tanh critic cannot hold +-100).
 # - Adam; each env slot explores with its own fixed noise scale in [0.05, 0.8] (units
 #   of the action bounds), the noise correlated over about a second (AR(1), 0.9);
@@ -26,6 +30,7 @@ agent:
   actor_hidden: [100, 100, 300, 100, 10]
   critic_hidden: [100, 300, 100, 10]
   critic_output: linear
+  observation_features: body_frame
   optimizer: adam
   actor_lr: 1.0e-4
   critic_lr: 1.0e-3

@@ -15,6 +15,7 @@ agent:
   actor_hidden: [100, 100, 300, 100, 10]
   critic_hidden: [100, 300, 100, 10]
   critic_output: linear
+  observation_features: body_frame
   optimizer: adam
   actor_lr: 1.0e-4
   critic_lr: 1.0e-3

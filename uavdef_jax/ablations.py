@@ -41,8 +41,12 @@ VARIANTS: dict[str, tuple[str, tuple[str, ...]]] = {
                     ("agent.critic_output=tanh",)),
     "small_tau": ("targets tracked every update with tau 0.005 instead of k 0.2 every 10",
                   ("agent.target_sliding_factor=0.995", "agent.target_update_period=1")),
-    "egocentric_obs": ("egocentric observation instead of the paper's absolute one",
-                       ("env.params.observation_mode=egocentric",)),
+    "raw_observation": ("the networks read the observation alone, without its body-frame "
+                        "geometry", ("agent.observation_features=raw",)),
+    "egocentric_obs": ("the env's egocentric observation, read as it is, instead of the "
+                       "paper's with its body-frame geometry",
+                       ("env.params.observation_mode=egocentric",
+                        "agent.observation_features=raw")),
     "rmsprop": ("the paper's RMSProp instead of Adam", ("agent.optimizer=rmsprop",)),
     "one_step_returns": ("1-step TD targets instead of 3-step", ("agent.n_step=1",)),
     "no_layer_norm": ("no LayerNorm in the critic", ("agent.critic_layer_norm=false",)),

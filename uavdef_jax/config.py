@@ -61,6 +61,10 @@ class AgentConfig:
         through inverted gradients, `agents.bounded_action`, so that
         bang-bang actions are reachable and never lock).
     critic_output: ``tanh`` (the paper's bounded Q) or ``linear``.
+    observation_features: what both networks read: ``raw`` (the observation)
+        or ``body_frame`` (the observation followed by its relative geometry
+        rotated into each UAV's heading frame, `agents.body_frame_features`;
+        needs the env's "paper" observation).
     optimizer: ``rmsprop`` (the paper's), ``adam`` or ``sgd``; lr per network.
     gamma: discount per 0.1 s cycle.
     target_sliding_factor: k in theta_T <- k theta_T + (1 - k) theta_E.
@@ -111,6 +115,7 @@ class AgentConfig:
     critic_hidden: tuple[int, ...] = (100, 300, 100, 10)
     actor_output: Literal["tanh", "clip"] = "tanh"
     critic_output: Literal["tanh", "linear"] = "tanh"
+    observation_features: Literal["raw", "body_frame"] = "raw"
     optimizer: Literal["rmsprop", "adam", "sgd"] = "rmsprop"
     actor_lr: float = 1e-4
     critic_lr: float = 1e-3
@@ -397,6 +402,12 @@ def _check_consistency(config: Config) -> Config:
             f"train.warmup_env_steps={config.train.warmup_env_steps} is invalid: it leaves no "
             f"env steps for learning (total_env_steps={config.train.total_env_steps})")
     agent = config.agent
+    observation_mode = config.env.make_params().observation_mode
+    if agent.observation_features == "body_frame" and observation_mode != "paper":
+        raise ConfigError(
+            f"agent.observation_features=body_frame is invalid with "
+            f"env.params.observation_mode={observation_mode}: it reads the 'paper' "
+            f"observation; use raw")
     if agent.critic_bins == 1:
         raise ConfigError("agent.critic_bins=1 is invalid: use 0 (regression) or at least 2")
     if agent.critic_bins and agent.critic_v_min >= agent.critic_v_max:

@@ -12,6 +12,8 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
+from uavdef_jax.agents.features import network_input
+
 # Uniform init of the output layers, as in DDPG: actions start near zero, Q near zero.
 FINAL_LAYER_INIT_SCALE = 3e-3
 
@@ -58,16 +60,19 @@ class Actor(nn.Module):
     bounds (a_par in [-action_scale[0], +], a_perp in [-action_scale[1], +])
     by `output`: ``tanh`` (the paper's, tanh(u) * bounds) or ``clip``
     (clip(u, -1, 1) * bounds, differentiated by `bounded_action`'s inverted
-    gradients). With `squash=False` it returns u itself.
+    gradients). With `squash=False` it returns u itself. `features` is what
+    the first layer reads (`agents.features.network_input`): ``raw`` or
+    ``body_frame``.
     """
 
     hidden: Sequence[int]
     action_scale: Sequence[float]
     output: str = "tanh"
+    features: str = "raw"
 
     @nn.compact
     def __call__(self, obs: jnp.ndarray, squash: bool = True) -> jnp.ndarray:
-        x = obs
+        x = network_input(obs, self.features)
         for width in self.hidden:
             x = nn.relu(nn.Dense(width)(x))
         x = nn.Dense(len(self.action_scale), kernel_init=_symmetric_uniform(
@@ -91,16 +96,18 @@ class Critic(nn.Module):
     [-1, 1]) or ``linear``. With `layer_norm` every hidden layer is
     Dense -> LayerNorm -> ReLU. With `num_bins` > 0 the critic returns the
     logits [..., num_bins] of a histogram over Q instead (`output` unused).
+    `features` is what it reads of the observation, as for the `Actor`.
     """
 
     hidden: Sequence[int]
     output: str = "tanh"
     layer_norm: bool = False
     num_bins: int = 0
+    features: str = "raw"
 
     @nn.compact
     def __call__(self, obs: jnp.ndarray, action: jnp.ndarray) -> jnp.ndarray:
-        x = jnp.concatenate([obs, action], axis=-1)
+        x = jnp.concatenate([network_input(obs, self.features), action], axis=-1)
         for width in self.hidden:
             x = nn.Dense(width)(x)
             x = nn.relu(nn.LayerNorm()(x) if self.layer_norm else x)
