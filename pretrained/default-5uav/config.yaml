@@ -16,7 +16,9 @@ agent:
   - 300
   - 100
   - 10
+  actor_output: tanh
   critic_output: linear
+  observation_features: body_frame
   optimizer: adam
   actor_lr: 0.0001
   critic_lr: 0.001
@@ -24,10 +26,14 @@ agent:
   target_sliding_factor: 0.2
   target_update_period: 10
   noise_sigma_min: 0.05
-  noise_sigma_max: 0.75
+  noise_sigma_max: 0.8
   noise_final_fraction: 1.0
-  n_step: 1
-  critic_layer_norm: false
+  noise_correlation: 0.9
+  n_step: 3
+  critic_layer_norm: true
+  critic_bins: 0
+  critic_v_min: -2.0
+  critic_v_max: 2.0
   reward_scale: 0.01
   max_grad_norm: 1.0
   lr_final_fraction: 0.1
@@ -35,6 +41,7 @@ agent:
   policy_delay: 2
   target_noise_sigma: 0.2
   target_noise_clip: 0.5
+  actor_preactivation_penalty: 0.001
   policy_average: 0.999
 replay:
   kind: uniform
@@ -49,14 +56,14 @@ replay:
   staging: false
   staging_keep_fraction: 0.5
 train:
-  num_envs: 64
+  num_envs: 4096
   total_env_steps: 4480000
   steps_per_iteration: 1
   replay_ratio: 0.8
   warmup_env_steps: 6400
-  num_chunks: 70
+  num_chunks: 20
   checkpoint_every_chunks: 10
-  seed: 0
+  seed: 2
   eval_episodes: 2048
-  greedy_eval_episodes: 1024
+  greedy_eval_episodes: 4096
   greedy_eval_every_chunks: 1
