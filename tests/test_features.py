@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from uavdef_jax.agents import Actor, Critic, body_frame_features
-from uavdef_jax.agents.features import body_frame_dim, network_input
+from uavdef_jax.agents.features import network_input
 
 # One UAV at (0.5, 0.5) flying north (forward (0, 1), left (-1, 0)), in observation units;
 # one neighbour east of it, the other two neighbour slots empty.
@@ -53,10 +53,10 @@ def test_body_frame_features_keep_batch_axes_and_do_not_depend_on_the_world_fram
 
 
 def test_body_frame_width_follows_the_neighbour_slots():
-    assert body_frame_dim(34) == 73
-    assert body_frame_dim(10) == 22
+    assert body_frame_features(jnp.zeros(34)).shape == (73,)
+    assert body_frame_features(jnp.zeros(10)).shape == (22,)
     with pytest.raises(ValueError, match="10 \\+ 8k"):
-        body_frame_dim(33)
+        body_frame_features(jnp.zeros(33))
     with pytest.raises(ValueError, match="observation features"):
         network_input(OBS, "polar")
 

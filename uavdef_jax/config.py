@@ -389,7 +389,7 @@ def _build_section(section: str, cls: type, raw: Any) -> Any:
 
 def _check_consistency(config: Config) -> Config:
     try:
-        config.env.make_params()
+        env_params = config.env.make_params()
     except (TypeError, ValueError) as error:
         raise ConfigError(f"env: {error}") from None
     if config.num_iterations < 1:
@@ -402,7 +402,7 @@ def _check_consistency(config: Config) -> Config:
             f"train.warmup_env_steps={config.train.warmup_env_steps} is invalid: it leaves no "
             f"env steps for learning (total_env_steps={config.train.total_env_steps})")
     agent = config.agent
-    observation_mode = config.env.make_params().observation_mode
+    observation_mode = env_params.observation_mode
     if agent.observation_features == "body_frame" and observation_mode != "paper":
         raise ConfigError(
             f"agent.observation_features=body_frame is invalid with "

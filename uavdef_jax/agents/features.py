@@ -17,25 +17,17 @@ import jax
 import jax.numpy as jnp
 
 from uavdef_jax.env.geometry import dot, heading, norm, rotate_90
+from uavdef_jax.env.params import NEIGHBOUR_OBSERVATION_FEATURES, OWN_OBSERVATION_FEATURES
 
-OWN_FEATURES = 10  # target, own pos, own vel, detected enemy pos, detected enemy vel (x, y each)
-NEIGHBOUR_FEATURES = 8  # pos, vel, detected enemy pos, detected enemy vel (x, y each)
-OWN_BODY_FEATURES = 12
-NEIGHBOUR_BODY_FEATURES = 9
 OBSERVATION_FEATURES = ("raw", "body_frame")
 
 
 def num_neighbour_slots(obs_dim: int) -> int:
     """Neighbour slots k of a "paper" observation of `obs_dim` = 10 + 8k features."""
-    slots, remainder = divmod(obs_dim - OWN_FEATURES, NEIGHBOUR_FEATURES)
+    slots, remainder = divmod(obs_dim - OWN_OBSERVATION_FEATURES, NEIGHBOUR_OBSERVATION_FEATURES)
     if slots < 0 or remainder:
         raise ValueError(f"a 'paper' observation has 10 + 8k features, got {obs_dim}")
     return slots
-
-
-def body_frame_dim(obs_dim: int) -> int:
-    """Width of `body_frame_features` for observations of `obs_dim` features."""
-    return obs_dim + OWN_BODY_FEATURES + NEIGHBOUR_BODY_FEATURES * num_neighbour_slots(obs_dim)
 
 
 def _pair(obs: jax.Array, start: int) -> jax.Array:
@@ -74,7 +66,7 @@ def body_frame_features(obs: jax.Array) -> jax.Array:
     ]
     neighbours = []
     for slot in range(slots):
-        start = OWN_FEATURES + NEIGHBOUR_FEATURES * slot
+        start = OWN_OBSERVATION_FEATURES + NEIGHBOUR_OBSERVATION_FEATURES * slot
         other_pos, other_vel = _pair(obs, start), _pair(obs, start + 2)
         other_enemy, other_enemy_vel = _pair(obs, start + 4), _pair(obs, start + 6)
         present = (norm(other_vel) > 0)[..., None]

@@ -18,6 +18,8 @@ from flax import struct
 OBSERVATION_MODES = ("paper", "egocentric")
 REWARD_MODES = ("team", "shooter")
 MAX_UAVS = 64
+OWN_OBSERVATION_FEATURES = 10  # per UAV, before its neighbours (docs/model.md)
+NEIGHBOUR_OBSERVATION_FEATURES = 8  # per neighbour slot
 
 
 @struct.dataclass
@@ -115,7 +117,7 @@ class EnvParams:
     @property
     def observation_dim(self) -> int:
         """Features per UAV observation: 10 own + 8 per neighbour (34)."""
-        return 10 + 8 * self.num_neighbours
+        return OWN_OBSERVATION_FEATURES + NEIGHBOUR_OBSERVATION_FEATURES * self.num_neighbours
 
 
 def zero_kill_distance(params: EnvParams) -> np.ndarray:
