@@ -15,7 +15,9 @@
 # - a penalty of 0.001 mean(u^2) on the actor's pre-tanh output: without it the tanh
 #   saturates and each seed's throttle locks at one bound for the whole run.
 # - the budget as a replay ratio of 0.8: 64 updates of 256 per iteration of 4096 envs,
-#   4.48M env steps (69,824 updates, the learning rates decaying over them).
+#   4.48M env steps (66,112 updates, the learning rates decaying over them).
+# - a warm-up of one episode's length (60 iterations of 4096 envs): at 4096 envs no
+#   episode has ended before then, and updates on such a buffer do not help (w3, w4).
 # - TD3's stabilisers (twin critics, actor updated every 2nd step, target policy
 #   smoothing), a 2^20 uniform buffer, learning rates decaying to 10%, and the
 #   moving average of the actor (decay 0.999) as the evaluated policy: plain DDPG's
@@ -72,7 +74,7 @@ train:
   total_env_steps: 4480000
   steps_per_iteration: 1
   replay_ratio: 0.8
-  warmup_env_steps: 6400
+  warmup_env_steps: 245760
   num_chunks: 20
   checkpoint_every_chunks: 10
   seed: 0

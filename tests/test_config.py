@@ -75,6 +75,10 @@ def test_overrides_are_parsed_as_yaml_and_typed():
     ({"agent": {"observation_features": "polar"}}, "agent.observation_features"),
     ({"agent": {"observation_features": "body_frame"},
       "env": {"params": {"observation_mode": "egocentric"}}}, "agent.observation_features"),
+    ({"agent": {"critic_neighbour_actions": True, "observation_features": "raw"},
+      "env": {"params": {"observation_mode": "egocentric"}}}, "agent.critic_neighbour_actions"),
+    ({"agent": {"critic_neighbour_actions": True},
+      "env": {"params": {"num_neighbours": 0}}}, "agent.critic_neighbour_actions"),
     ({"train": {"replay_ratio": -1}}, "train.replay_ratio"),
     ({"train": {"num_chunks": 0}}, "train.num_chunks"),
     ({"train": {"updates_per_iteration": 1}}, "train.updates_per_iteration"),
@@ -150,7 +154,7 @@ def test_two_num_envs_with_the_same_ratio_see_the_same_schedules():
 
 def test_a_budget_that_cannot_learn_is_warned_about_with_its_fix():
     with pytest.warns(LearningBudgetWarning, match="train.replay_ratio"):
-        load_config("configs/default.yaml", ["train.total_env_steps=100000"])
+        load_config("configs/default.yaml", ["train.total_env_steps=300000"])
     with pytest.warns(LearningBudgetWarning, match="agent.policy_average"):
         load_config("configs/default.yaml", ["train.total_env_steps=1000000",
                                              "agent.policy_average=0.9999"])

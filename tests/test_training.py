@@ -142,8 +142,8 @@ def test_tiny_budget_learning_fails_with_a_broken_gradient():
     learned = _bandit_policy_error()
     assert learned < 0.5 * untrained_error, learned
 
-    def wrong_way(self, actor_params, critic_params, obs):
-        return -DDPG.actor_loss(self, actor_params, critic_params, obs)
+    def wrong_way(self, actor_params, critic_params, obs, neighbour_action=None):
+        return -DDPG.actor_loss(self, actor_params, critic_params, obs, neighbour_action)
 
     assert _bandit_policy_error(actor_loss=wrong_way) > untrained_error
     assert _bandit_policy_error(critic_lr=0.0) > 2 * learned

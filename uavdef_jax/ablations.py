@@ -57,6 +57,9 @@ VARIANTS: dict[str, tuple[str, tuple[str, ...]]] = {
                     ("agent.noise_correlation=0.0",)),
     "no_preactivation_penalty": ("no penalty on the actor's pre-tanh output (it saturates)",
                                  ("agent.actor_preactivation_penalty=0.0",)),
+    "neighbour_critic": ("the critic also reads the actions its neighbours took (a centralised "
+                         "critic of the UAV and its 3 nearest)",
+                         ("agent.critic_neighbour_actions=true",)),
     "plain_ddpg": ("plain DDPG: one critic, actor every update, no target smoothing, "
                    "no policy average",
                    ("agent.twin_critics=false", "agent.policy_delay=1",

@@ -104,6 +104,13 @@ class AgentConfig:
         pre-tanh output (0: none). Without it the tanh saturates: the actions
         lock at a bound (for example full throttle for whole episodes) where
         the policy gradient through the tanh vanishes.
+    critic_neighbour_actions: the critic also reads the actions that the UAV's
+        neighbours (its observation's neighbour slots) took in the same step,
+        Q(o_i, a_i, a_neighbours), a centralised critic for decentralised actors;
+        its TD target reads the target actor's actions at the neighbours' next
+        observations, which every transition then stores (k * obs_dim more
+        floats: 2.5 times the replay buffer's memory for the paper's k = 3).
+        Needs the "paper" observation.
     policy_average: decay d of the exponential moving average of the actor
         that is evaluated and saved as the policy, theta_bar <- d_t theta_bar +
         (1 - d_t) theta after update t, with d_t = min(d, (1 + t) / (10 + t))
@@ -139,6 +146,7 @@ class AgentConfig:
     target_noise_sigma: float = 0.0
     target_noise_clip: float = 0.5
     actor_preactivation_penalty: float = 0.0
+    critic_neighbour_actions: bool = False
     policy_average: float = 0.0
 
 
@@ -408,6 +416,15 @@ def _check_consistency(config: Config) -> Config:
             f"agent.observation_features=body_frame is invalid with "
             f"env.params.observation_mode={observation_mode}: it reads the 'paper' "
             f"observation; use raw")
+    if agent.critic_neighbour_actions and observation_mode != "paper":
+        raise ConfigError(
+            f"agent.critic_neighbour_actions=true is invalid with "
+            f"env.params.observation_mode={observation_mode}: it finds the neighbours in "
+            f"the 'paper' observation; use false")
+    if agent.critic_neighbour_actions and env_params.num_neighbours < 1:
+        raise ConfigError(
+            "agent.critic_neighbour_actions=true is invalid with env.params.num_neighbours=0: "
+            "there are no neighbours to read; use false")
     if agent.critic_bins == 1:
         raise ConfigError("agent.critic_bins=1 is invalid: use 0 (regression) or at least 2")
     if agent.critic_bins and agent.critic_v_min >= agent.critic_v_max:

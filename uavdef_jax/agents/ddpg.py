@@ -3,7 +3,8 @@
 Every UAV's transition is its own sample; one actor and one critic serve the
 whole swarm. TD3's stabilisers are options of the same learner (`AgentConfig`):
 twin critics with clipped double Q, a delayed actor, target policy smoothing;
-so is a moving average of the actor as the evaluated policy. The pieces are
+so are a moving average of the actor as the evaluated policy and a critic that
+also reads the actions of the UAV's neighbours. The pieces are
 small pure functions so that each can be tested against hand-computed values;
 `make_ddpg` binds them to a config.
 """
@@ -32,6 +33,11 @@ class Transition(NamedTuple):
     reward: jax.Array  # [...] the discounted sum of the (up to n) rewards to next_obs
     next_obs: jax.Array  # [..., obs_dim] the bootstrap observation (pre-reset at episode ends)
     discount: jax.Array  # [...] float32, gamma^m after m steps; 0 after a termination (1-3)
+    # With `critic_neighbour_actions` (else None), in the observation's neighbour-slot order
+    # (zeros for an empty slot): the physical actions [..., k, 2] the neighbours of obs took in
+    # the same step, and the observations [..., k, obs_dim] of the neighbours of next_obs there.
+    neighbour_action: jax.Array | None = None
+    next_neighbour_obs: jax.Array | None = None
 
 
 @struct.dataclass
@@ -188,6 +194,7 @@ class DDPG:
     critic_optimizer: optax.GradientTransformation = struct.field(pytree_node=False)
     actor_lr_schedule: optax.Schedule = struct.field(pytree_node=False)  # of actor steps
     critic_lr_schedule: optax.Schedule = struct.field(pytree_node=False)  # of updates
+    num_neighbours: int = struct.field(pytree_node=False, default=0)  # actions the critic adds
 
     def init(self, key: jax.Array, obs_dim: int) -> DDPGState:
         """Fresh networks; targets start equal to (copies of) the eval networks.
@@ -197,12 +204,13 @@ class DDPG:
         actor_key, critic_key = jax.random.split(key)
         obs = jnp.zeros((obs_dim,), jnp.float32)
         action = jnp.zeros((2,), jnp.float32)
+        neighbour_action = self._example_neighbour_action()
         actor_params = self.actor.init(actor_key, obs)
         if self.config.twin_critics:
-            critic_params = jax.vmap(self.critic.init, (0, None, None))(
-                jax.random.split(critic_key), obs, action)
+            critic_params = jax.vmap(self.critic.init, (0, None, None, None))(
+                jax.random.split(critic_key), obs, action, neighbour_action)
         else:
-            critic_params = self.critic.init(critic_key, obs, action)
+            critic_params = self.critic.init(critic_key, obs, action, neighbour_action)
         return DDPGState(
             actor_params=actor_params,
             critic_params=critic_params,
@@ -214,6 +222,12 @@ class DDPG:
             averaged_actor_params=jax.tree.map(jnp.copy, actor_params),
         )
 
+    def _example_neighbour_action(self) -> jax.Array | None:
+        """Zeros [num_neighbours, 2] for the critic's neighbour actions, or None without them."""
+        if not self.num_neighbours:
+            return None
+        return jnp.zeros((self.num_neighbours, 2), jnp.float32)
+
     def policy_params(self, state: DDPGState) -> Params:
         """The actor parameters to evaluate and ship: the moving average if enabled."""
         if self.config.policy_average > 0:
@@ -224,28 +238,39 @@ class DDPG:
         """Greedy action [..., 2] in physical units for observations [..., obs_dim]."""
         return self.actor.apply(actor_params, obs)
 
-    def q_value(self, critic_params: Params, obs: jax.Array, action: jax.Array) -> jax.Array:
+    def q_value(self, critic_params: Params, obs: jax.Array, action: jax.Array,
+                neighbour_action: jax.Array | None = None) -> jax.Array:
         """Q(s, a) [...] for a physical action (normalised by the bounds inside).
 
         With twin critics this is the first critic's value, the one the actor follows.
+        `neighbour_action` [..., k, 2] (physical units, zeros for empty slots) is
+        required exactly when the critic reads the neighbours' actions.
         """
-        return self.critic_values(critic_params, obs, action)[0]
+        return self.critic_values(critic_params, obs, action, neighbour_action)[0]
 
-    def critic_outputs(self, critic_params: Params, obs: jax.Array,
-                       action: jax.Array) -> jax.Array:
+    def critic_outputs(self, critic_params: Params, obs: jax.Array, action: jax.Array,
+                       neighbour_action: jax.Array | None = None) -> jax.Array:
         """Raw outputs of every critic: Q [num_critics, ...], or bin logits [..., bins]."""
-        normalised = action / jnp.asarray(self.action_scale)
+        if (neighbour_action is None) != (self.num_neighbours == 0):
+            raise ValueError(
+                f"this critic reads {self.num_neighbours} neighbour actions; got "
+                f"{'none' if neighbour_action is None else neighbour_action.shape}")
+        scale = jnp.asarray(self.action_scale)
+        normalised = action / scale
+        if neighbour_action is not None:
+            neighbour_action = neighbour_action / scale
         if self.config.twin_critics:
-            return jax.vmap(self.critic.apply, (0, None, None))(critic_params, obs, normalised)
-        return self.critic.apply(critic_params, obs, normalised)[None]
+            return jax.vmap(self.critic.apply, (0, None, None, None))(
+                critic_params, obs, normalised, neighbour_action)
+        return self.critic.apply(critic_params, obs, normalised, neighbour_action)[None]
 
-    def critic_values(self, critic_params: Params, obs: jax.Array,
-                      action: jax.Array) -> jax.Array:
+    def critic_values(self, critic_params: Params, obs: jax.Array, action: jax.Array,
+                      neighbour_action: jax.Array | None = None) -> jax.Array:
         """Q of every critic [num_critics, ...] (num_critics is 2 with twin critics, else 1).
 
         A histogram critic's Q is the mean of its bin distribution.
         """
-        outputs = self.critic_outputs(critic_params, obs, action)
+        outputs = self.critic_outputs(critic_params, obs, action, neighbour_action)
         return self._histogram_mean(outputs) if self.config.critic_bins else outputs
 
     def _histogram_mean(self, logits: jax.Array) -> jax.Array:
@@ -256,25 +281,42 @@ class DDPG:
 
     def td_errors(self, state: DDPGState, batch: Transition) -> jax.Array:
         """y - Q(s, a) with the current eval critic and the target networks."""
-        return self._target(state, batch) - self.q_value(state.critic_params, batch.obs,
-                                                         batch.action)
+        return self._target(state, batch) - self.q_value(
+            state.critic_params, batch.obs, batch.action, batch.neighbour_action)
+
+    def _target_action(self, state: DDPGState, obs: jax.Array,
+                       noise_key: jax.Array | None) -> jax.Array:
+        """The target actor's action at `obs`, smoothed by clipped Gaussian noise (TD3)
+        when `noise_key` is given and `target_noise_sigma` > 0."""
+        action = self.act(state.target_actor_params, obs)
+        sigma = self.config.target_noise_sigma
+        if noise_key is None or sigma <= 0:
+            return action
+        scale = jnp.asarray(self.action_scale)
+        clip = self.config.target_noise_clip
+        noise = jnp.clip(sigma * jax.random.normal(noise_key, action.shape), -clip, clip)
+        return jnp.clip(action + noise * scale, -scale, scale)
 
     def _target(self, state: DDPGState, batch: Transition,
                 noise_key: jax.Array | None = None) -> jax.Array:
         """TD target from the (smaller) target Q of the target action.
 
         With `noise_key` and `target_noise_sigma` > 0 the target action is
-        smoothed by clipped Gaussian noise (TD3).
+        smoothed by clipped Gaussian noise (TD3). A critic of the neighbours'
+        actions reads, at next_obs, the target actor's (smoothed) actions at the
+        neighbours' next observations, zero for an empty slot (all-zero obs).
         """
-        next_action = self.act(state.target_actor_params, batch.next_obs)
-        sigma = self.config.target_noise_sigma
-        if noise_key is not None and sigma > 0:
-            scale = jnp.asarray(self.action_scale)
-            clip = self.config.target_noise_clip
-            noise = jnp.clip(sigma * jax.random.normal(noise_key, next_action.shape), -clip, clip)
-            next_action = jnp.clip(next_action + noise * scale, -scale, scale)
+        own_key = neighbour_key = noise_key
+        if noise_key is not None and self.num_neighbours:
+            own_key, neighbour_key = jax.random.split(noise_key)
+        next_action = self._target_action(state, batch.next_obs, own_key)
+        next_neighbour_action = None
+        if self.num_neighbours:
+            present = jnp.any(batch.next_neighbour_obs != 0, axis=-1, keepdims=True)
+            next_neighbour_action = present * self._target_action(
+                state, batch.next_neighbour_obs, neighbour_key)
         next_q = jnp.min(self.critic_values(state.target_critic_params, batch.next_obs,
-                                            next_action), axis=0)
+                                            next_action, next_neighbour_action), axis=0)
         return jax.lax.stop_gradient(td_target(batch.reward, batch.discount, next_q,
                                                self.config.reward_scale))
 
@@ -286,11 +328,13 @@ class DDPG:
         """
         target = self._target(state, batch, noise_key)
         if not self.config.critic_bins:
-            q = self.critic_values(critic_params, batch.obs, batch.action)
+            q = self.critic_values(critic_params, batch.obs, batch.action,
+                                   batch.neighbour_action)
             losses, td = jax.vmap(weighted_squared_td, (0, None, None))(q, target, weights)
             return jnp.sum(losses), (td[0], q[0])
         config = self.config
-        logits = self.critic_outputs(critic_params, batch.obs, batch.action)
+        logits = self.critic_outputs(critic_params, batch.obs, batch.action,
+                                     batch.neighbour_action)
         width = (config.critic_v_max - config.critic_v_min) / config.critic_bins
         labels = hl_gauss_probs(jnp.clip(target, config.critic_v_min, config.critic_v_max),
                                 config.critic_v_min, config.critic_v_max, config.critic_bins,
@@ -299,9 +343,10 @@ class DDPG:
         q = self._histogram_mean(logits)
         return jnp.sum(jnp.mean(weights * cross_entropy, axis=-1)), (target - q[0], q[0])
 
-    def actor_loss(self, actor_params, critic_params, obs):
+    def actor_loss(self, actor_params, critic_params, obs, neighbour_action=None):
         """-mean Q(s, mu(s)) (the deterministic policy gradient) + c mean(u^2).
 
+        A critic of the neighbours' actions reads them as stored (`neighbour_action`).
         u [..., 2] is the actor's raw output and c `actor_preactivation_penalty`:
         the penalty keeps a tanh actor out of saturation, where its gradient
         vanishes and an action stuck at a bound could no longer move. A
@@ -309,16 +354,16 @@ class DDPG:
         """
         preactivation = self.actor.apply(actor_params, obs, squash=False)
         action = self.actor.squash(preactivation)
-        loss = -jnp.mean(self.q_value(critic_params, obs, action))
+        loss = -jnp.mean(self.q_value(critic_params, obs, action, neighbour_action))
         penalty = self.config.actor_preactivation_penalty
         if penalty > 0:
             loss = loss + penalty * jnp.mean(preactivation**2)
         return loss
 
-    def _actor_step(self, state: DDPGState, critic_params: Params, obs: jax.Array):
+    def _actor_step(self, state: DDPGState, critic_params: Params, batch: Transition):
         """(actor loss, new actor params, new actor optimiser state)."""
         actor_loss, actor_grads = jax.value_and_grad(self.actor_loss)(
-            state.actor_params, critic_params, obs)
+            state.actor_params, critic_params, batch.obs, batch.neighbour_action)
         updates, actor_opt_state = self.actor_optimizer.update(
             actor_grads, state.actor_opt_state, state.actor_params)
         return actor_loss, optax.apply_updates(state.actor_params, updates), actor_opt_state
@@ -349,7 +394,7 @@ class DDPG:
         critic_params = optax.apply_updates(state.critic_params, updates)
 
         def actor_step():
-            return self._actor_step(state, critic_params, batch.obs)
+            return self._actor_step(state, critic_params, batch)
 
         if self.config.policy_delay > 1:
             actor_loss, actor_params, actor_opt_state = jax.lax.cond(
@@ -387,7 +432,7 @@ def actor_updates(num_updates: int, policy_delay: int) -> int:
 
 
 def make_ddpg(config: AgentConfig, action_scale: tuple[float, float],
-              num_updates: int = 0) -> DDPG:
+              num_updates: int = 0, num_neighbours: int = 0) -> DDPG:
     """Bind the networks and optimisers of `config`.
 
     Args:
@@ -396,7 +441,13 @@ def make_ddpg(config: AgentConfig, action_scale: tuple[float, float],
         num_updates: updates of the run. The critic's learning rate decays over
             them, the actor's over its own steps, ceil(num_updates / policy_delay),
             so that both reach `lr_final_fraction` at the end of the run.
+        num_neighbours: the env's neighbour slots k. With
+            `critic_neighbour_actions` the critic reads their k actions (k >= 1
+            needed); otherwise unused.
     """
+    if config.critic_neighbour_actions and num_neighbours < 1:
+        raise ValueError("critic_neighbour_actions needs an observation with neighbour slots "
+                         f"(num_neighbours >= 1), got {num_neighbours}")
     actor_lr = learning_rate_schedule(config.actor_lr,
                                       actor_updates(num_updates, config.policy_delay),
                                       config.lr_final_fraction)
@@ -413,6 +464,7 @@ def make_ddpg(config: AgentConfig, action_scale: tuple[float, float],
         critic_optimizer=_optimizer(config.optimizer, critic_lr, config.max_grad_norm),
         actor_lr_schedule=actor_lr,
         critic_lr_schedule=critic_lr,
+        num_neighbours=num_neighbours if config.critic_neighbour_actions else 0,
     )
 
 

@@ -92,11 +92,13 @@ class Critic(nn.Module):
     """(observation [..., obs_dim], normalised action [..., 2]) -> Q [...].
 
     The action enters the first layer with the observation (36 inputs), scaled
-    to [-1, 1] by the action bounds. `output` is ``tanh`` (the paper's, Q in
-    [-1, 1]) or ``linear``. With `layer_norm` every hidden layer is
-    Dense -> LayerNorm -> ReLU. With `num_bins` > 0 the critic returns the
-    logits [..., num_bins] of a histogram over Q instead (`output` unused).
-    `features` is what it reads of the observation, as for the `Actor`.
+    to [-1, 1] by the action bounds, and so do the neighbours' normalised
+    actions [..., k, 2] when given (2k more inputs, zeros for empty slots).
+    `output` is ``tanh`` (the paper's, Q in [-1, 1]) or ``linear``. With
+    `layer_norm` every hidden layer is Dense -> LayerNorm -> ReLU. With
+    `num_bins` > 0 the critic returns the logits [..., num_bins] of a
+    histogram over Q instead (`output` unused). `features` is what it reads
+    of the observation, as for the `Actor`.
     """
 
     hidden: Sequence[int]
@@ -106,8 +108,12 @@ class Critic(nn.Module):
     features: str = "raw"
 
     @nn.compact
-    def __call__(self, obs: jnp.ndarray, action: jnp.ndarray) -> jnp.ndarray:
-        x = jnp.concatenate([network_input(obs, self.features), action], axis=-1)
+    def __call__(self, obs: jnp.ndarray, action: jnp.ndarray,
+                 neighbour_action: jnp.ndarray | None = None) -> jnp.ndarray:
+        inputs = [network_input(obs, self.features), action]
+        if neighbour_action is not None:
+            inputs.append(neighbour_action.reshape(neighbour_action.shape[:-2] + (-1,)))
+        x = jnp.concatenate(inputs, axis=-1)
         for width in self.hidden:
             x = nn.Dense(width)(x)
             x = nn.relu(nn.LayerNorm()(x) if self.layer_norm else x)

@@ -56,6 +56,7 @@ from uavdef_jax.replay import (
     make_uniform_replay,
     select_by_priority,
 )
+from uavdef_jax.training.neighbours import with_neighbour_context
 from uavdef_jax.training.nstep import Step, n_step_transition, one_step_transition, push
 
 NUM_GUIDANCE_LAWS = 2
@@ -117,6 +118,11 @@ class Trainer:
             next_obs=jnp.zeros((obs_dim,), jnp.float32),
             discount=jnp.zeros((), jnp.float32),
         )
+        slots = self.agent.num_neighbours
+        if slots:
+            example = example._replace(
+                neighbour_action=jnp.zeros((slots, 2), jnp.float32),
+                next_neighbour_obs=jnp.zeros((slots, obs_dim), jnp.float32))
         n_step = self.config.agent.n_step
         window = None
         if n_step > 1:
@@ -162,6 +168,8 @@ class Trainer:
         n - 1 cycles of a run, whose windows are not yet full, store their
         1-step transitions instead. With `noise_correlation` > 0 the unit
         exploration noise advances as an AR(1) process carried in `state.noise`.
+        With `critic_neighbour_actions` each transition also carries its
+        neighbours' actions and next observations (`with_neighbour_context`).
         """
         num_envs = self.config.train.num_envs
         steps_per_iteration = self.config.train.steps_per_iteration
@@ -195,6 +203,9 @@ class Trainer:
                 full = cycle >= n_step - 1
                 transition = jax.tree.map(lambda a, b: jnp.where(full, a, b),
                                           n_step_transition(window, gamma), transition)
+            if self.agent.num_neighbours:
+                transition = jax.vmap(with_neighbour_context, (0, None))(
+                    transition, self.agent.num_neighbours)
             episode_return = episode_return + jnp.mean(reward, axis=-1)
             outcome_one_hot = (
                 (info["guidance"][:, None, None] == jnp.arange(NUM_GUIDANCE_LAWS)[:, None])
@@ -394,7 +405,8 @@ def make_trainer(config: Config) -> Trainer:
         config=config,
         env=UAVDefenseEnv(),
         env_params=env_params,
-        agent=make_ddpg(config.agent, action_scale, config.num_updates),
+        agent=make_ddpg(config.agent, action_scale, config.num_updates,
+                        env_params.num_neighbours),
         replay=make_replay(config),
     )
 
