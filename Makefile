@@ -45,19 +45,20 @@ demo: $(STAMP)
 results: $(STAMP)
 	$(PY) train.py --seeds 0 1 2 3 4 --run-dir runs/default-seeds \
 		$$(test -f runs/default-seeds/seed_0/config.yaml && echo --resume)
-	$(PY) -m uavdef_jax.sweep_eval --run-dir runs/default-seeds --num-uavs 5 --episodes 10000
-	$(PY) -m uavdef_jax.sweep_eval --run-dir runs/default-seeds --num-uavs 10 20 30 50 \
+	$(PY) -m uavdef_jax.experiments.sweep_eval --run-dir runs/default-seeds --num-uavs 5 --episodes 10000
+	$(PY) -m uavdef_jax.experiments.sweep_eval --run-dir runs/default-seeds --num-uavs 10 20 30 50 \
 		--episodes 2000
-	$(PY) -m uavdef_jax.ablations --out runs/ablations --seeds 0 1 2 --total-env-steps 4480000
+	$(PY) train.py --sweep configs/sweeps/ablations.yaml --seeds 0 1 2 --run-dir runs/ablations \
+		$$(test -f runs/ablations/sweep.json && echo --resume)
 	$(PY) train.py --config configs/hard.yaml --seeds 0 1 2 --run-dir runs/hard-seeds \
 		$$(test -f runs/hard-seeds/seed_0/config.yaml && echo --resume)
-	$(PY) -m uavdef_jax.sweep_eval --run-dir runs/hard-seeds --num-uavs 3 --episodes 10000
+	$(PY) -m uavdef_jax.experiments.sweep_eval --run-dir runs/hard-seeds --num-uavs 3 --episodes 10000
 	$(PY) train.py --config configs/paper.yaml --seeds 0 1 --run-dir runs/paper-seeds \
 		$$(test -f runs/paper-seeds/seed_0/config.yaml && echo --resume)
-	$(PY) -m uavdef_jax.sweep_eval --run-dir runs/paper-seeds --num-uavs 5 --episodes 10000
+	$(PY) -m uavdef_jax.experiments.sweep_eval --run-dir runs/paper-seeds --num-uavs 5 --episodes 10000
 	$(PY) -m uavdef_jax.export --run-dir runs/default-seeds/seed_0 --out pretrained/default-5uav \
 		--force
-	$(PY) -m uavdef_jax.figures --sweep runs/default-seeds --policy pretrained/default-5uav \
+	$(PY) -m uavdef_jax.experiments.figures --sweep runs/default-seeds --policy pretrained/default-5uav \
 		--out docs/figures
 
 bench: $(BENCH_STAMP)

@@ -3,6 +3,10 @@
 Loads a YAML config (default `configs/default.yaml`), applies the command-line
 overrides, trains into `--run-dir` (metrics.csv, checkpoints, the resolved
 config) and prints a summary. `--resume` continues an interrupted run.
+
+`--sweep configs/sweeps/<name>.yaml` trains a sweep's variants x seeds instead,
+as few compiled programs as possible (`uavdef_jax.experiments.sweep`), into
+`--run-dir` (default runs/<name>), then ranks the variants in summary.csv.
 """
 
 from __future__ import annotations
@@ -18,8 +22,11 @@ DEFAULT_CONFIG = Path(__file__).parent / "configs" / "default.yaml"
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--config", type=Path, default=DEFAULT_CONFIG,
+    parser.add_argument("--config", type=Path,
                         help="YAML config (default: configs/default.yaml)")
+    parser.add_argument("--sweep", type=Path,
+                        help="a sweep file (configs/sweeps/*.yaml): train its variants x "
+                             "seeds, then rank them (--seeds replaces its seeds)")
     parser.add_argument("--num-envs", type=int, help="episodes simulated in parallel")
     parser.add_argument("--total-env-steps", type=int, help="env steps over all env slots")
     seeds = parser.add_mutually_exclusive_group()
@@ -39,9 +46,52 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     return parser.parse_args(argv)
 
 
+def _load_config_reporting_warnings(path: Path, overrides: list[str]):
+    """`load_config`, printing each learning-budget warning as `train.py: warning: ...`."""
+    from uavdef_jax.config import LearningBudgetWarning, load_config
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", LearningBudgetWarning)
+        config = load_config(path, overrides)
+    for warning in caught:
+        if issubclass(warning.category, LearningBudgetWarning):
+            print(f"train.py: warning: {warning.message}", file=sys.stderr)
+        else:
+            warnings.showwarning(warning.message, warning.category, warning.filename,
+                                 warning.lineno)
+    return config
+
+
+def _run_sweep(args: argparse.Namespace, overrides: list[str]) -> int:
+    from uavdef_jax.config import ConfigError
+    from uavdef_jax.experiments.sweep import (
+        format_summary_table,
+        load_sweep,
+        summarize_sweep,
+        train_sweep,
+    )
+    from uavdef_jax.training.checkpoint import CheckpointError
+    from uavdef_jax.training.runner import RunDirError
+
+    try:
+        sweep = load_sweep(args.sweep, overrides, seeds=args.seeds)
+        out = args.run_dir or Path("runs") / sweep.name
+        timings = train_sweep(sweep, out, resume=args.resume, progress=not args.no_progress)
+        rows = summarize_sweep(sweep, out)
+    except (ConfigError, CheckpointError, RunDirError) as error:
+        print(f"train.py: error: {error}", file=sys.stderr)
+        return 2
+    for timing in timings:
+        print(f"group {timing['group']}: {timing['members']} members in one program, "
+              f"{timing['seconds']:.0f} s")
+    print(format_summary_table(rows))
+    print(f"sweep dir: {out} (summary.csv, summary.json, summary.png)")
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
-    from uavdef_jax.config import ConfigError, LearningBudgetWarning, load_config
+    from uavdef_jax.config import ConfigError
     from uavdef_jax.training.checkpoint import CheckpointError
     from uavdef_jax.training.runner import RunDirError, run_training
 
@@ -50,18 +100,18 @@ def main(argv: list[str] | None = None) -> int:
                       ("seed", "train.seed")):
         if getattr(args, flag) is not None:
             overrides.append(f"{key}={getattr(args, flag)}")
+    if args.sweep is not None:
+        if args.config is not None or args.seed is not None:
+            print("train.py: error: --sweep takes its base config and seeds from the sweep "
+                  "file; drop --config and --seed (--seeds replaces the file's seeds)",
+                  file=sys.stderr)
+            return 2
+        return _run_sweep(args, overrides)
+    config_path = args.config or DEFAULT_CONFIG
     try:
-        with warnings.catch_warnings(record=True) as caught:
-            warnings.simplefilter("always", LearningBudgetWarning)
-            config = load_config(args.config, overrides)
-        for warning in caught:
-            if issubclass(warning.category, LearningBudgetWarning):
-                print(f"train.py: warning: {warning.message}", file=sys.stderr)
-            else:
-                warnings.showwarning(warning.message, warning.category, warning.filename,
-                                     warning.lineno)
-        default_name = (f"{args.config.stem}-seeds" if args.seeds else
-                        f"{args.config.stem}-seed{config.train.seed}")
+        config = _load_config_reporting_warnings(config_path, overrides)
+        default_name = (f"{config_path.stem}-seeds" if args.seeds else
+                        f"{config_path.stem}-seed{config.train.seed}")
         run_dir = args.run_dir or Path("runs") / default_name
         result = run_training(config, run_dir, resume=args.resume, progress=not args.no_progress,
                               seeds=args.seeds)

@@ -294,8 +294,10 @@ def test_policy_average_is_a_moving_average_of_the_actor():
     expected = soft_update(state.averaged_actor_params, first.actor_params, 0.1)
     jax.tree.map(lambda a, b: np.testing.assert_allclose(a, b, rtol=1e-6, atol=1e-8),
                  first.averaged_actor_params, expected)
-    plain, plain_state = _td3_agent()
-    assert plain.policy_params(plain_state) is plain_state.actor_params
+    plain, plain_state = _td3_agent()  # policy_average 0: the average is the online actor
+    plain_state, _, _ = plain.update(plain_state, _batch(jax.random.key(15)), jnp.ones(32))
+    jax.tree.map(np.testing.assert_array_equal, plain.policy_params(plain_state),
+                 plain_state.actor_params)
 
 
 def test_policy_delay_and_target_refresh_follow_the_given_update_index():

@@ -1,4 +1,5 @@
-"""`python -m uavdef_jax.figures` on a tiny real 2-seed sweep; `viz.results` and `viz.animation`."""
+"""The figures command (`uavdef_jax.experiments.figures`) on a tiny real 2-seed sweep;
+`viz.results` and `viz.animation`."""
 
 from __future__ import annotations
 
@@ -12,10 +13,10 @@ import pytest
 from PIL import Image
 
 import uavdef_jax
-from uavdef_jax import figures
 from uavdef_jax.baselines import get_policy
 from uavdef_jax.config import load_config
 from uavdef_jax.evaluation import Trajectory
+from uavdef_jax.experiments import figures
 from uavdef_jax.export import export_policy
 from uavdef_jax.training.runner import run_training
 from uavdef_jax.viz.animation import animate_trajectory, frame_indices, shots_between

@@ -1,4 +1,4 @@
-"""Multi-seed evaluation (`sweep_eval`), seed statistics and the ablation runner."""
+"""Multi-seed evaluation (`sweep_eval`), seed statistics and the ablation sweep."""
 
 from __future__ import annotations
 
@@ -8,13 +8,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from uavdef_jax import ablations, sweep_eval
-from uavdef_jax.config import load_config, save_config
+from uavdef_jax.config import load_config
 from uavdef_jax.evaluate import evaluate_run
 from uavdef_jax.evaluation.stats import seed_spread, student_t_975
+from uavdef_jax.experiments import sweep_eval
+from uavdef_jax.experiments.sweep import load_sweep
 from uavdef_jax.training.runner import run_training
 
 DEFAULT = Path(__file__).parents[1] / "configs" / "default.yaml"
+ABLATIONS = Path(__file__).parents[1] / "configs" / "sweeps" / "ablations.yaml"
 TINY = ["train.num_envs=8", "train.total_env_steps=400", "train.warmup_env_steps=80",
         "train.num_chunks=2", "train.greedy_eval_episodes=8",
         "agent.actor_hidden=[16, 16]", "agent.critic_hidden=[16, 16]",
@@ -82,30 +84,8 @@ def test_sweep_eval_bad_input_names_the_problem(tmp_path, sweep, capsys):
 
 
 def test_every_ablation_is_one_valid_change_of_the_default_config():
+    sweep = load_sweep(ABLATIONS)
     base = load_config(DEFAULT)
-    for name, (description, overrides) in ablations.VARIANTS.items():
-        config = load_config(DEFAULT, list(overrides))
-        assert description
-        assert (config == base) == (name == "base"), name
-
-
-def test_an_ablation_variant_trains_once_and_is_evaluated(tmp_path, monkeypatch):
-    tiny = tmp_path / "tiny.yaml"
-    config = load_config(DEFAULT, TINY)
-    save_config(config, tiny)
-    result = ablations.run_variant("tanh_critic", tmp_path / "out", [0, 1], 400, 16, tiny,
-                                   progress=False)
-    assert result["pooled"]["episodes"] == 32
-    saved = load_config(tmp_path / "out" / "tanh_critic" / "seed_1" / "config.yaml")
-    assert saved.agent.critic_output == "tanh" and saved.train.seed == 1
-    metrics = (tmp_path / "out" / "tanh_critic" / "seed_0" / "metrics.csv").read_text()
-
-    def no_training(*args, **kwargs):
-        raise AssertionError("a finished variant was trained again")
-
-    monkeypatch.setattr(ablations, "run_training", no_training)
-    again = ablations.run_variant("tanh_critic", tmp_path / "out", [0, 1], 400, 16, tiny,
-                                  progress=False)
-    assert again["seeds"] == result["seeds"]
-    assert (tmp_path / "out" / "tanh_critic" / "seed_0" / "metrics.csv").read_text() == metrics
-    assert "tanh_critic" in ablations.format_table({"tanh_critic": again})
+    for variant in sweep.variants:
+        assert variant.about, variant.name
+        assert (variant.config == base) == (variant.name == "base"), variant.name

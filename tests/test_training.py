@@ -8,7 +8,13 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from uavdef_jax.agents import DDPG, Transition, make_ddpg, perturb_action
+from uavdef_jax.agents import (
+    DDPG,
+    Transition,
+    add_exploration_noise,
+    make_ddpg,
+    perturb_action,
+)
 from uavdef_jax.config import AgentConfig, config_from_dict
 from uavdef_jax.replay import make_uniform_replay
 from uavdef_jax.training.program import make_train, make_trainer
@@ -223,4 +229,12 @@ def test_correlated_exploration_noise_is_carried_and_drives_the_actions():
     assert float(jnp.std(first.noise)) == pytest.approx(np.sqrt(0.19), rel=0.1)
     kept = jnp.sum(first.noise * second.noise) / jnp.sum(first.noise**2)
     assert float(kept) == pytest.approx(0.9, abs=0.1)
-    assert make_trainer(_config()).init(jax.random.key(10)).noise is None
+    white = make_trainer(_config(train={"num_envs": 64, "steps_per_iteration": 1}))  # rho 0
+    state = white.init(jax.random.key(10))
+    key = jax.random.key(13)
+    _, transitions = jax.jit(white.collect)(state, key, jnp.int32(0))[:2]
+    noise_key = jax.random.split(jax.random.split(key, 1)[0])[0]
+    greedy = white.agent.act(state.agent.actor_params, transitions.obs[0])
+    expected = add_exploration_noise(noise_key, greedy, white.exploration_sigma(0)[:, None],
+                                     white.agent.action_scale)
+    np.testing.assert_allclose(transitions.action[0], expected, rtol=1e-6, atol=1e-6)  # white

@@ -154,11 +154,12 @@ def learning_rate_schedule(learning_rate: float, num_updates: int = 0,
                            lr_final_fraction: float = 1.0):
     """Learning rate as a function of the optimiser's step count.
 
-    With `lr_final_fraction` < 1 it decays linearly to that fraction of
+    With `num_updates` > 0 it goes linearly to `lr_final_fraction` of
     `learning_rate` over `num_updates` steps: the last of them (and any after
-    it) uses the final rate. Otherwise it is the constant `learning_rate`.
+    it) uses the final rate (a fraction of 1 keeps it constant). Otherwise it
+    is the constant `learning_rate`. Both values may be traced (a sweep).
     """
-    if lr_final_fraction < 1.0 and num_updates > 0:
+    if num_updates > 0:
         return optax.linear_schedule(learning_rate, learning_rate * lr_final_fraction,
                                      max(num_updates - 1, 1))
     return optax.constant_schedule(learning_rate)
@@ -166,7 +167,7 @@ def learning_rate_schedule(learning_rate: float, num_updates: int = 0,
 
 def make_optimizer(name: str, learning_rate: float, max_grad_norm: float,
                    num_updates: int = 0, lr_final_fraction: float = 1.0):
-    """RMSProp (the paper's), Adam or SGD, optionally after a global-norm clip.
+    """RMSProp (the paper's), Adam or SGD, after a global-norm clip (none if 0).
 
     The learning rate follows `learning_rate_schedule(learning_rate,
     num_updates, lr_final_fraction)`.
@@ -176,10 +177,11 @@ def make_optimizer(name: str, learning_rate: float, max_grad_norm: float,
 
 
 def _optimizer(name: str, schedule: optax.Schedule, max_grad_norm: float):
+    """The optimiser `name` after `clip_by_global_norm`; a norm of 0 (which may be
+    traced) clips nothing, so that a sweep can vary it in one program."""
     base = {"rmsprop": optax.rmsprop, "adam": optax.adam, "sgd": optax.sgd}[name](schedule)
-    if max_grad_norm > 0:
-        return optax.chain(optax.clip_by_global_norm(max_grad_norm), base)
-    return base
+    max_norm = jnp.where(jnp.asarray(max_grad_norm) > 0, max_grad_norm, jnp.inf)
+    return optax.chain(optax.clip_by_global_norm(max_norm), base)
 
 
 @struct.dataclass
@@ -229,10 +231,12 @@ class DDPG:
         return jnp.zeros((self.num_neighbours, 2), jnp.float32)
 
     def policy_params(self, state: DDPGState) -> Params:
-        """The actor parameters to evaluate and ship: the moving average if enabled."""
-        if self.config.policy_average > 0:
-            return state.averaged_actor_params
-        return state.actor_params
+        """The actor parameters to evaluate and ship: the moving average of the actor.
+
+        With `policy_average` 0 the average's decay is 0, so it equals the online
+        actor after every update.
+        """
+        return state.averaged_actor_params
 
     def act(self, actor_params: Params, obs: jax.Array) -> jax.Array:
         """Greedy action [..., 2] in physical units for observations [..., obs_dim]."""
@@ -287,10 +291,10 @@ class DDPG:
     def _target_action(self, state: DDPGState, obs: jax.Array,
                        noise_key: jax.Array | None) -> jax.Array:
         """The target actor's action at `obs`, smoothed by clipped Gaussian noise (TD3)
-        when `noise_key` is given and `target_noise_sigma` > 0."""
+        when `noise_key` is given (a `target_noise_sigma` of 0 leaves it as it is)."""
         action = self.act(state.target_actor_params, obs)
         sigma = self.config.target_noise_sigma
-        if noise_key is None or sigma <= 0:
+        if noise_key is None:
             return action
         scale = jnp.asarray(self.action_scale)
         clip = self.config.target_noise_clip
@@ -356,9 +360,7 @@ class DDPG:
         action = self.actor.squash(preactivation)
         loss = -jnp.mean(self.q_value(critic_params, obs, action, neighbour_action))
         penalty = self.config.actor_preactivation_penalty
-        if penalty > 0:
-            loss = loss + penalty * jnp.mean(preactivation**2)
-        return loss
+        return loss + penalty * jnp.mean(preactivation**2)
 
     def _actor_step(self, state: DDPGState, critic_params: Params, batch: Transition):
         """(actor loss, new actor params, new actor optimiser state)."""

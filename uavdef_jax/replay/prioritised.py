@@ -118,7 +118,12 @@ def validate_sizes(capacity: int, add_batch_size: int, sample_batch_size: int) -
 
 def _validate_exponents(alpha: float, mu: float, b: float) -> None:
     """Raise ValueError naming the argument unless alpha >= 0, mu > 0, b >= 0 are finite
-    and a priority of 1 gets a positive, finite float32 tree value mu + b."""
+    and a priority of 1 gets a positive, finite float32 tree value mu + b.
+
+    Traced values (the members of a sweep, validated as configs) are not checked.
+    """
+    if any(isinstance(value, jax.core.Tracer) for value in (alpha, mu, b)):
+        return
     for name, value in (("alpha", alpha), ("mu", mu), ("b", b)):
         if isinstance(value, bool) or not isinstance(value, numbers.Real):
             raise ValueError(f"{name} must be a real number, got {value!r}")
@@ -199,6 +204,7 @@ def make_prioritised_replay(capacity: int, add_batch_size: int, sample_batch_siz
         sample_batch_size: transitions per `sample`, >= 1.
         alpha: priority exponent (0: uniform over filled slots).
         mu, b: the tree value of priority p is `mu * p**alpha + b`; mu > 0, b >= 0.
+        alpha, mu and b may be traced (a sweep): they are then not validated.
 
     See `Replay` for the functions. Sampling is stratified: the total is cut into
     sample_batch_size equal strata and one uniform target is drawn in each, then found by a
@@ -214,7 +220,8 @@ def make_prioritised_replay(capacity: int, add_batch_size: int, sample_batch_siz
     """
     validate_sizes(capacity, add_batch_size, sample_batch_size)
     _validate_exponents(alpha, mu, b)
-    alpha, mu, b = float(alpha), float(mu), float(b)
+    if not any(isinstance(value, jax.core.Tracer) for value in (alpha, mu, b)):
+        alpha, mu, b = float(alpha), float(mu), float(b)
 
     def tree_value(priority: jax.Array) -> jax.Array:
         return mu * jnp.power(priority, jnp.float32(alpha)) + b

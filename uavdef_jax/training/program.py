@@ -35,7 +35,6 @@ from uavdef_jax.agents.ddpg import (
     Transition,
     UpdateMetrics,
     actor_updates,
-    add_exploration_noise,
     average_decay,
     correlated_noise,
     exploration_scales,
@@ -75,8 +74,8 @@ class TrainState:
     episode_return: jax.Array  # [num_envs] running team return (mean over UAVs) of each episode
     key: jax.Array  # PRNG key of the next iteration
     iteration: jax.Array  # [] int32, iterations done
+    noise: jax.Array  # [num_envs, num_uavs, 2] unit AR(1) exploration noise
     window: Step | None = None  # the last n_step env steps [n, num_envs, num_uavs, ...] (n > 1)
-    noise: jax.Array | None = None  # [num_envs, num_uavs, 2] unit AR(1) exploration noise (rho > 0)
 
 
 class IterationMetrics(NamedTuple):
@@ -133,9 +132,7 @@ class Trainer:
                           next_obs=jnp.zeros(shape + (obs_dim,), jnp.float32),
                           terminated=jnp.zeros(shape, jnp.float32),
                           done=jnp.zeros(shape, jnp.float32))
-        noise = None
-        if self.config.agent.noise_correlation > 0:
-            noise = jnp.zeros((num_envs, self.env_params.num_uavs, 2), jnp.float32)
+        noise = jnp.zeros((num_envs, self.env_params.num_uavs, 2), jnp.float32)
         return TrainState(
             agent=self.agent.init(agent_key, obs_dim),
             replay=self.replay.init(example),
@@ -166,8 +163,9 @@ class Trainer:
         metrics summed over the cycles). With `n_step` n > 1 the transition of
         a cycle is the n-step one that starts n - 1 cycles earlier; the first
         n - 1 cycles of a run, whose windows are not yet full, store their
-        1-step transitions instead. With `noise_correlation` > 0 the unit
-        exploration noise advances as an AR(1) process carried in `state.noise`.
+        1-step transitions instead. The unit exploration noise advances as an
+        AR(1) process carried in `state.noise` (`noise_correlation` 0: white noise,
+        the draws of `add_exploration_noise`).
         With `critic_neighbour_actions` each transition also carries its
         neighbours' actions and next observations (`with_neighbour_context`).
         """
@@ -184,12 +182,8 @@ class Trainer:
             cycle_key, cycle = inputs
             noise_key, step_key = jax.random.split(cycle_key)
             greedy = self.agent.act(state.agent.actor_params, obs)
-            if noise is None:
-                action = add_exploration_noise(noise_key, greedy, sigma[:, None],
-                                               self.agent.action_scale)
-            else:
-                noise = correlated_noise(noise_key, noise, correlation)
-                action = perturb_action(greedy, noise, sigma[:, None], self.agent.action_scale)
+            noise = correlated_noise(noise_key, noise, correlation)
+            action = perturb_action(greedy, noise, sigma[:, None], self.agent.action_scale)
             next_obs, env_state, reward, terminated, truncated, info = step(
                 jax.random.split(step_key, num_envs), env_state, action, self.env_params)
             done = terminated | truncated

@@ -25,6 +25,7 @@ from uavdef_jax.env.reward import ENEMY_DESTROYED
 from uavdef_jax.training import checkpoint as ckpt
 from uavdef_jax.training.metrics import MetricsLog, chunk_row, parameter_stats
 from uavdef_jax.training.program import Trainer, TrainState, make_trainer
+from uavdef_jax.training.traced import stacked_values, static_key, swept_fields, with_values
 
 CONFIG_FILE = "config.yaml"
 METRICS_FILE = "metrics.csv"
@@ -53,11 +54,6 @@ def chunk_sizes(config: Config) -> list[int]:
     return [size] * full + ([rest] if rest else [])
 
 
-def compile_chunk(trainer: Trainer):
-    """`run(state, num_iterations, first_iteration) -> (state, metrics)`, jitted, state donated."""
-    return jax.jit(trainer.run_iterations, static_argnums=1, donate_argnums=0)
-
-
 def _prepare_run_dir(run_dir: Path, config: Config, resume: bool) -> None:
     config_path = run_dir / CONFIG_FILE
     if resume:
@@ -77,7 +73,7 @@ def _prepare_run_dir(run_dir: Path, config: Config, resume: bool) -> None:
 
 @dataclasses.dataclass(frozen=True)
 class Member:
-    """One seed of a run: its config (with that seed) and its own run dir."""
+    """One member of a vmapped program: its config (seed and traced values) and run dir."""
 
     config: Config
     run_dir: Path
@@ -165,16 +161,22 @@ def greedy_eval_key(seed: int) -> jax.Array:
     return jax.random.fold_in(jax.random.key(seed), GREEDY_EVAL_STREAM)
 
 
-def _chunk_runner(trainer: Trainer, batched: bool):
-    """`run(state, num_iterations, first_iteration) -> (state, metrics)`, jitted, state donated.
+def _chunk_runner(config: Config, swept: tuple[str, ...], batched: bool):
+    """`run(values, state, num_iterations, first_iteration) -> (state, metrics)`, jitted,
+    state donated.
 
-    With `batched` the state carries a leading seed axis; the iteration index
-    is shared by all seeds (unbatched).
+    `values` are the members' values of the `swept` fields (traced; () when only
+    seeds differ), from which each member's trainer is built inside the program.
+    With `batched` the state and values carry a leading member axis; the
+    iteration index is shared by all members (unbatched).
     """
-    if not batched:
-        return compile_chunk(trainer)
-    run = jax.vmap(trainer.run_iterations, (0, None, None))
-    return jax.jit(run, static_argnums=1, donate_argnums=0)
+    def run(values, state, num_iterations, first_iteration):
+        trainer = make_trainer(with_values(config, swept, values))
+        return trainer.run_iterations(state, num_iterations, first_iteration)
+
+    if batched:
+        run = jax.vmap(run, (0, 0, None, None))
+    return jax.jit(run, static_argnums=2, donate_argnums=1)
 
 
 def _member_tree(tree: Any, index: int, batched: bool) -> Any:
@@ -220,8 +222,30 @@ def run_training(config: Config, run_dir: str | Path, resume: bool = False,
     `<run_dir>/seed_<seed>`; `RunResult.state` then carries a leading seed axis.
     """
     run_dir = Path(run_dir)
-    members = _members(config, run_dir, seeds)
-    batched = seeds is not None
+    return run_members(_members(config, run_dir, seeds), resume, progress,
+                       batched=seeds is not None, run_dir=run_dir)
+
+
+def run_members(members: Sequence[Member], resume: bool = False, progress: bool = True,
+                batched: bool = True, run_dir: str | Path | None = None) -> RunResult:
+    """Train `members` at once in one vmapped program, each into its own run dir.
+
+    The members' configs may differ in their seeds and in `TRACEABLE_FIELDS`
+    only (one `static_key`): the differing values are traced, one per member.
+    `batched=False` runs a single member without the member axis.
+    """
+    members = list(members)
+    if not members or (not batched and len(members) != 1):
+        raise ValueError(f"run_members needs one member, or several with batched; got "
+                         f"{len(members)} (batched={batched})")
+    if len({static_key(member.config) for member in members}) != 1:
+        raise ValueError("the members differ in fields that shape the program; train them "
+                         "in separate groups (uavdef_jax.training.traced.static_key)")
+    config = members[0].config
+    swept = swept_fields([member.config for member in members])
+    values = stacked_values([member.config for member in members], swept)
+    if not batched:
+        values = tuple(v[0] for v in values)
     for member in members:
         _prepare_run_dir(member.run_dir, member.config, resume)
     if not resume:
@@ -232,7 +256,7 @@ def run_training(config: Config, run_dir: str | Path, resume: bool = False,
     logs = [MetricsLog(member.run_dir / METRICS_FILE) for member in members]
     states, chunks_done, wall_time, best = _start_states(trainer, members, resume, logs)
     state = _stack(states) if batched else states[0]
-    run_chunk = _chunk_runner(trainer, batched)
+    run_chunk = _chunk_runner(config, swept, batched)
     keys = [greedy_eval_key(member.config.train.seed) for member in members]
     greedy_key = _stack(keys) if batched else keys[0]
     greedy_success = (compile_greedy_eval(trainer, batched)
@@ -248,7 +272,7 @@ def run_training(config: Config, run_dir: str | Path, resume: bool = False,
     try:
         for chunk in range(chunks_done + 1, len(sizes) + 1):
             started = time.perf_counter()
-            state, metrics = run_chunk(state, sizes[chunk - 1], np.int32(iterations))
+            state, metrics = run_chunk(values, state, sizes[chunk - 1], np.int32(iterations))
             metrics = jax.device_get(metrics)  # blocks until the chunk is done
             elapsed = time.perf_counter() - started
             due = chunk % config.train.greedy_eval_every_chunks == 0
@@ -295,5 +319,6 @@ def run_training(config: Config, run_dir: str | Path, resume: bool = False,
         for writer in writers:
             if writer is not None:
                 writer.close()
-    return RunResult(run_dir=run_dir, state=state, last_row=rows[0] if rows else {},
-                     chunks=len(sizes), seed_rows=rows)
+    return RunResult(run_dir=Path(run_dir) if run_dir is not None else members[0].run_dir,
+                     state=state, last_row=rows[0] if rows else {}, chunks=len(sizes),
+                     seed_rows=rows)

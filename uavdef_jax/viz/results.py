@@ -302,3 +302,37 @@ def plot_swarm_size(sweep_eval: Mapping[str, Any]) -> Figure:
     fig.suptitle(f"greedy policy vs swarm size ({episodes} episodes per seed and size, "
                  f"checkpoint {sweep_eval.get('checkpoint', '?')})")
     return fig
+
+
+def plot_sweep_summary(rows: Sequence[Mapping[str, Any]],
+                       heuristic: Mapping[str, Any] | None = None) -> Figure:
+    """Every variant of a sweep, best first: mean greedy success over seeds (bar), its t 95%
+    interval (error bar) and each seed (points); the intercept heuristic on the same
+    episodes as a dashed line when given.
+
+    `rows` are `uavdef_jax.experiments.sweep.summarize_sweep`'s, ranked.
+    """
+    if not rows:
+        raise ValueError("the sweep summary holds no variant")
+    fig, axes = _new_figure(1, 1, (8.0, 1.2 + 0.4 * len(rows)))
+    ax = axes[0, 0]
+    positions = np.arange(len(rows))[::-1]
+    means = np.array([row["mean_success"] for row in rows])
+    low = means - np.array([row["t_low"] for row in rows])
+    high = np.array([row["t_high"] for row in rows]) - means
+    ax.barh(positions, means, xerr=np.nan_to_num([low, high]), color="tab:blue", alpha=0.6,
+            capsize=3)
+    for position, row in zip(positions, rows, strict=True):
+        seeds = [float(v) for v in str(row["per_seed"]).split()]
+        ax.plot(seeds, [position] * len(seeds), "k.", ms=4)
+    if heuristic is not None:
+        ax.axvline(heuristic[SUCCESS], color=BASELINE_COLORS["intercept"], ls="--",
+                   label=f"intercept {heuristic[SUCCESS]:.1%}")
+        ax.legend(fontsize=8, loc="lower left")
+    ax.set_yticks(positions, [row["variant"] for row in rows], fontsize=8)
+    ax.set_xlabel("greedy success rate (mean over seeds, t 95% interval)")
+    ax.set_xlim(max(0.0, float(np.min(means)) - 0.1), 1.0)
+    ax.grid(alpha=0.3, axis="x")
+    episodes = rows[0].get("episodes_per_seed", "?")
+    fig.suptitle(f"sweep summary ({episodes} episodes per seed)")
+    return fig

@@ -1,6 +1,7 @@
 """Paper-style result figures of a multi-seed sweep, its policy and its swarm-size evaluation.
 
-    python -m uavdef_jax.figures --sweep runs/default-seeds --policy runs/default-seeds/seed_0
+    python -m uavdef_jax.experiments.figures --sweep runs/default-seeds \
+        --policy runs/default-seeds/seed_0
         [--sweep-eval runs/default-seeds/sweep_eval.json] [--out docs/figures]
         [--episode-seed 0] [--search-keys 50]
 

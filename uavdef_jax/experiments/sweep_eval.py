@@ -1,7 +1,8 @@
 """Evaluate every seed of a multi-seed run at several swarm sizes, with spread and intervals.
 
-    python -m uavdef_jax.sweep_eval --run-dir runs/default-seeds --num-uavs 5 10 20 30 50 \
-        --episodes 10000 [--checkpoint best] [--seed 0] [--baselines intercept pursuit random]
+    python -m uavdef_jax.experiments.sweep_eval --run-dir runs/default-seeds \
+        --num-uavs 5 10 20 30 50 --episodes 10000 [--checkpoint best] [--seed 0] \
+        [--baselines intercept pursuit random]
 
 `--run-dir` holds the `seed_<s>/` runs that `train.py --seeds ...` writes. Each
 seed's greedy policy plays the same `--episodes` episodes at every swarm size

@@ -1,0 +1,164 @@
+"""Sweeps: variants x seeds in as few programs as possible, equal to the runs one by one."""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+import train
+from uavdef_jax.config import load_config
+from uavdef_jax.experiments.sweep import (
+    SweepError,
+    group_members,
+    load_sweep,
+    summarize_sweep,
+    train_sweep,
+)
+from uavdef_jax.training.runner import RunDirError, run_training
+
+BASE = {
+    "agent": {"actor_hidden": [16], "critic_hidden": [16], "n_step": 2},
+    "replay": {"kind": "prioritised", "capacity": 2048, "batch_size": 32, "staging": True},
+    "train": {"num_envs": 8, "total_env_steps": 480, "warmup_env_steps": 80,
+              "replay_ratio": 1.6, "num_chunks": 2, "greedy_eval_episodes": 16},
+}
+TIMING_COLUMNS = {"wall_time_s", "env_steps_per_s", "updates_per_s"}
+
+
+def _write_sweep(tmp_path: Path, **spec) -> Path:
+    (tmp_path / "base.yaml").write_text(yaml.safe_dump(BASE))
+    path = tmp_path / "tiny.yaml"
+    path.write_text(yaml.safe_dump({"base": "base.yaml", **spec}))
+    return path
+
+
+def _metrics(path: Path) -> list[dict[str, float]]:
+    with open(path) as handle:
+        return [{k: float(v) for k, v in row.items() if k not in TIMING_COLUMNS}
+                for row in csv.DictReader(handle)]
+
+
+@pytest.mark.filterwarnings("ignore::uavdef_jax.config.LearningBudgetWarning")
+def test_a_two_by_two_sweep_equals_the_four_runs_one_by_one(tmp_path):
+    path = _write_sweep(tmp_path, seeds=[0, 1], eval_episodes=32,
+                        grid={"agent.actor_lr": [1e-4, 1e-3], "replay.alpha": [0.6]})
+    sweep = load_sweep(path)
+    members = sweep.members(tmp_path / "sweep")
+    assert len(members) == 4 and len(group_members(members)) == 1
+    timings = train_sweep(sweep, tmp_path / "sweep", progress=False)
+    assert [t["members"] for t in timings] == [4]
+    for member in members:
+        alone = tmp_path / "alone" / member.run_dir.parent.name / member.run_dir.name
+        run_training(member.config, alone, progress=False)
+        swept, single = _metrics(member.run_dir / "metrics.csv"), _metrics(alone / "metrics.csv")
+        assert len(swept) == len(single) == 2
+        for a, b in zip(swept, single, strict=True):
+            for name in b:
+                np.testing.assert_allclose(a[name], b[name], rtol=1e-4, atol=1e-6,
+                                           err_msg=f"{member.run_dir} {name}")
+    rows = summarize_sweep(sweep, tmp_path / "sweep")
+    assert [row["rank"] for row in rows] == [1, 2]
+    assert rows[0]["mean_success"] >= rows[1]["mean_success"]
+    with open(tmp_path / "sweep" / "summary.csv") as handle:
+        table = list(csv.DictReader(handle))
+    assert {row["variant"] for row in table} == {"actor_lr=0.0001_alpha=0.6",
+                                                 "actor_lr=0.001_alpha=0.6"}
+    assert table[0]["agent.actor_lr"] in ("0.0001", "0.001")
+    summary = json.loads((tmp_path / "sweep" / "summary.json").read_text())
+    assert 0 <= summary["intercept"]["success_rate"] <= 1
+    assert (tmp_path / "sweep" / "summary.png").stat().st_size > 0
+    assert train_sweep(sweep, tmp_path / "sweep", resume=True, progress=False) == []
+    with pytest.raises(RunDirError, match="--resume"):
+        train_sweep(sweep, tmp_path / "sweep", progress=False)
+    with pytest.raises(RunDirError, match="differs"):
+        train_sweep(load_sweep(path, seeds=[0]), tmp_path / "sweep", resume=True)
+
+
+def test_fields_that_shape_the_program_split_the_sweep_into_groups(tmp_path):
+    path = _write_sweep(tmp_path, seeds=[0, 1], grid={
+        "agent.gamma": [0.9, 0.99], "agent.critic_layer_norm": [True, False]})
+    groups = group_members(load_sweep(path).members(tmp_path / "out"))
+    assert [len(group) for group in groups] == [4, 4]
+    for group in groups:
+        assert len({m.config.agent.critic_layer_norm for m in group}) == 1
+        assert {m.config.agent.gamma for m in group} == {0.9, 0.99}
+
+
+def test_random_samples_are_reproducible_and_inside_their_ranges(tmp_path):
+    space = {"agent.actor_lr": {"log_uniform": [1e-5, 1e-3]},
+             "agent.gamma": {"uniform": [0.95, 0.99]}, "agent.n_step": {"choice": [1, 3]}}
+    path = _write_sweep(tmp_path, random={"samples": 6, "seed": 3, "space": space})
+    first, again = load_sweep(path), load_sweep(path)
+    assert [v.config for v in first.variants] == [v.config for v in again.variants]
+    assert [v.name for v in first.variants][:2] == ["sample_0", "sample_1"]
+    for variant in first.variants:
+        agent = variant.config.agent
+        assert 1e-5 <= agent.actor_lr <= 1e-3 and 0.95 <= agent.gamma <= 0.99
+        assert agent.n_step in (1, 3)
+    assert first.varied == ("agent.actor_lr", "agent.gamma", "agent.n_step")
+
+
+def test_explicit_variants_apply_their_overrides(tmp_path):
+    path = _write_sweep(tmp_path, variants={"base": [], "tanh": ["agent.critic_output=tanh"]},
+                        set=["agent.gamma=0.95", "agent.critic_output=linear"])
+    sweep = load_sweep(path, overrides=["train.num_envs=4"], seeds=[2])
+    outputs = {v.name: v.config.agent.critic_output for v in sweep.variants}
+    assert outputs == {"base": "linear", "tanh": "tanh"}
+    assert all(v.config.agent.gamma == 0.95 and v.config.train.num_envs == 4
+               for v in sweep.variants)
+    assert sweep.seeds == (2,)
+    assert sweep.members(tmp_path)[0].run_dir == tmp_path / "base" / "seed_2"
+
+
+@pytest.mark.parametrize(("spec", "named"), [
+    ({"grid": {"agent.gamma": [0.9]}, "colour": 1}, "colour"),
+    ({"grid": {"agent.gamma": [0.9]}, "variants": {"a": []}}, "exactly one"),
+    ({}, "exactly one"),
+    ({"grid": {"agent.gamma": 0.9}}, "grid.agent.gamma"),
+    ({"grid": {"agent.gamma": [1.5]}}, "agent.gamma"),
+    ({"grid": {"agent.no_such_key": [1]}}, "agent.no_such_key"),
+    ({"random": {"samples": 0, "space": {"agent.gamma": {"uniform": [0.9, 0.99]}}}},
+     "random.samples"),
+    ({"random": {"samples": 2, "space": {"agent.gamma": {"normal": [0.9, 0.99]}}}},
+     "random.space.agent.gamma"),
+    ({"random": {"samples": 2, "space": {"agent.actor_lr": {"log_uniform": [0, 1]}}}},
+     "log_uniform"),
+    ({"variants": {"a/b": []}}, "variant name"),
+    ({"variants": {"a": "agent.gamma=0.9"}}, "variants.a"),
+    ({"grid": {"agent.gamma": [0.9]}, "seeds": [0, 0]}, "seeds"),
+    ({"grid": {"agent.gamma": [0.9]}, "eval_episodes": 0}, "eval_episodes"),
+    ({"grid": {"agent.gamma": [0.9]}, "set": "agent.gamma=0.9"}, "set"),
+])
+def test_bad_sweep_files_are_rejected_naming_the_key(tmp_path, spec, named):
+    with pytest.raises(SweepError, match=named):
+        load_sweep(_write_sweep(tmp_path, **spec))
+
+
+def test_a_missing_sweep_file_or_base_is_named(tmp_path):
+    with pytest.raises(SweepError, match="cannot read sweep"):
+        load_sweep(tmp_path / "nope.yaml")
+    path = tmp_path / "s.yaml"
+    path.write_text(yaml.safe_dump({"base": "missing.yaml", "grid": {"agent.gamma": [0.9]}}))
+    with pytest.raises(SweepError, match="missing.yaml"):
+        load_sweep(path)
+
+
+def test_cli_refuses_a_config_or_seed_with_a_sweep(tmp_path, capsys):
+    path = _write_sweep(tmp_path, grid={"agent.gamma": [0.9]})
+    assert train.main(["--sweep", str(path), "--config", "configs/default.yaml"]) == 2
+    assert "--sweep" in capsys.readouterr().err
+    assert train.main(["--sweep", str(tmp_path / "none.yaml")]) == 2
+    assert "cannot read sweep" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("path", sorted(Path("configs/sweeps").glob("*.yaml")), ids=str)
+def test_the_shipped_sweeps_load(path):
+    sweep = load_sweep(path)
+    base = load_config("configs/default.yaml")
+    assert sweep.variants and len(group_members(sweep.members(Path("out")))) >= 1
+    assert all(v.config.train.num_envs == base.train.num_envs for v in sweep.variants)

@@ -1,0 +1,383 @@
+"""Hyperparameter sweeps: many variants times seeds, as few compiled programs as possible.
+
+    python train.py --sweep configs/sweeps/<name>.yaml [--run-dir runs/<name>] [--resume]
+
+A sweep file names a base config and its variants, in one of three ways:
+
+    base: ../default.yaml            # relative to the sweep file
+    set: [train.total_env_steps=1024000]   # overrides of every variant (optional)
+    seeds: [0, 1]
+    eval_episodes: 2048              # greedy episodes per seed for the summary (optional)
+    grid:                            # every combination of the values
+      agent.actor_lr: [1.0e-4, 3.0e-4]
+      agent.critic_layer_norm: [true, false]
+    # or: random: {samples: 8, seed: 0, space: {agent.actor_lr: {log_uniform: [1.0e-5, 1.0e-3]},
+    #              agent.gamma: {uniform: [0.95, 0.995]}, agent.n_step: {choice: [1, 3]}}}
+    # or: variants: {base: [], tanh_critic: [agent.critic_output=tanh]}
+    #     (a variant may also be {set: [overrides], about: "what it changes"})
+
+Every (variant, seed) is a member that writes a complete run to
+`<run-dir>/<variant>/seed_<seed>/`. Members whose configs differ only in
+traceable values (`uavdef_jax.training.traced.TRACEABLE_FIELDS`: learning
+rates, gamma, noise scales, PER exponents...) and seeds train together in one
+vmapped program, with those values traced; each other combination of fields
+(layer sizes, n-step, batch size...) is a group compiled on its own. After
+training, every variant's best policies play the same fresh episodes and
+`summary.csv` (and `summary.json`, `summary.png`) rank the variants by mean
+success over seeds, with the t interval over seeds and the pooled Wilson
+interval.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import itertools
+import json
+import math
+import re
+import time
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+from uavdef_jax.config import Config, ConfigError, apply_overrides, config_from_dict, config_to_dict
+from uavdef_jax.evaluation.report import write_json
+from uavdef_jax.training.checkpoint import latest_checkpoint, read_meta
+from uavdef_jax.training.runner import (
+    CONFIG_FILE,
+    Member,
+    RunDirError,
+    chunk_sizes,
+    run_members,
+    seed_run_dir,
+)
+from uavdef_jax.training.traced import static_key
+
+SPEC_FILE = "sweep.json"
+SUMMARY_CSV = "summary.csv"
+SUMMARY_JSON = "summary.json"
+SUMMARY_FIGURE = "summary.png"
+SPEC_KEYS = ("base", "set", "seeds", "eval_episodes", "grid", "random", "variants")
+DISTRIBUTIONS = ("uniform", "log_uniform", "choice")
+SAFE_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9._=+-]*")
+
+
+class SweepError(ConfigError):
+    """A sweep file or its use is invalid; the message names the key."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Variant:
+    """One point of a sweep: its name (a dir name), its overrides, its config and what it
+    changes in words (`about`, explicit variants only)."""
+
+    name: str
+    overrides: tuple[str, ...]
+    config: Config
+    about: str = ""
+
+
+@dataclasses.dataclass(frozen=True)
+class Sweep:
+    """A parsed sweep file: its variants, the seeds each trains and the summary's episodes."""
+
+    name: str
+    variants: tuple[Variant, ...]
+    seeds: tuple[int, ...]
+    eval_episodes: int
+    varied: tuple[str, ...]  # the dotted fields the variants set (the summary's columns)
+
+    def members(self, out: Path) -> list[Member]:
+        """Every (variant, seed) with its config and run dir `<out>/<variant>/seed_<seed>`."""
+        return [Member(dataclasses.replace(v.config, train=dataclasses.replace(
+                    v.config.train, seed=seed)), seed_run_dir(out / v.name, seed))
+                for v in self.variants for seed in self.seeds]
+
+    def to_json(self) -> dict[str, Any]:
+        """What identifies the sweep on disk (compared on `--resume`)."""
+        return {"name": self.name, "seeds": list(self.seeds),
+                "eval_episodes": self.eval_episodes,
+                "variants": {v.name: {"overrides": list(v.overrides),
+                                      "config": config_to_dict(v.config)}
+                             for v in self.variants}}
+
+
+def _format_value(value: Any) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, float):
+        return f"{value:.4g}"
+    if isinstance(value, (list, tuple)):
+        return "-".join(_format_value(v) for v in value)
+    return str(value)
+
+
+def _override(name: str, value: Any) -> str:
+    return f"{name}={json.dumps(value)}"
+
+
+def _grid_points(grid: Any) -> list[tuple[str, list[str], str]]:
+    if not isinstance(grid, Mapping) or not grid:
+        raise SweepError(f"grid={grid!r} is invalid: expected a mapping of dotted config "
+                         f"fields to lists of values")
+    for name, values in grid.items():
+        if not isinstance(values, list) or not values:
+            raise SweepError(f"grid.{name}={values!r} is invalid: expected a non-empty list")
+    names = list(grid)
+    points = []
+    for combination in itertools.product(*(grid[n] for n in names)):
+        label = "_".join(f"{n.rsplit('.', 1)[-1]}={_format_value(v)}"
+                         for n, v in zip(names, combination, strict=True))
+        points.append((label, [_override(n, v) for n, v in
+                               zip(names, combination, strict=True)], ""))
+    return points
+
+
+def _draw(rng: np.random.Generator, name: str, spec: Any) -> Any:
+    if not isinstance(spec, Mapping) or len(spec) != 1 or next(iter(spec)) not in DISTRIBUTIONS:
+        raise SweepError(f"random.space.{name}={spec!r} is invalid: expected one of "
+                         f"{{uniform: [low, high]}}, {{log_uniform: [low, high]}} or "
+                         f"{{choice: [values]}}")
+    kind, args = next(iter(spec.items()))
+    if not isinstance(args, list) or not args:
+        raise SweepError(f"random.space.{name}.{kind}={args!r} is invalid: expected a list")
+    if kind == "choice":
+        return args[int(rng.integers(len(args)))]
+    if len(args) != 2 or not all(isinstance(a, (int, float)) for a in args) or args[0] > args[1]:
+        raise SweepError(f"random.space.{name}.{kind}={args!r} is invalid: expected "
+                         f"[low, high] with low <= high")
+    low, high = (float(a) for a in args)
+    if kind == "uniform":
+        return float(rng.uniform(low, high))
+    if low <= 0:
+        raise SweepError(f"random.space.{name}.log_uniform={args!r} is invalid: "
+                         f"the bounds must be > 0")
+    return float(math.exp(rng.uniform(math.log(low), math.log(high))))
+
+
+def _random_points(random: Any) -> list[tuple[str, list[str], str]]:
+    if not isinstance(random, Mapping) or set(random) - {"samples", "seed", "space"}:
+        raise SweepError(f"random={random!r} is invalid: expected the keys samples, seed "
+                         f"(optional) and space")
+    samples, space = random.get("samples"), random.get("space")
+    if isinstance(samples, bool) or not isinstance(samples, int) or samples < 1:
+        raise SweepError(f"random.samples={samples!r} is invalid: expected an integer >= 1")
+    if not isinstance(space, Mapping) or not space:
+        raise SweepError(f"random.space={space!r} is invalid: expected a mapping of dotted "
+                         f"config fields to distributions")
+    rng = np.random.default_rng(random.get("seed", 0))
+    width = len(str(samples - 1))
+    return [(f"sample_{index:0{width}d}",
+             [_override(name, _draw(rng, name, spec)) for name, spec in space.items()], "")
+            for index in range(samples)]
+
+
+def _explicit_points(variants: Any) -> list[tuple[str, list[str], str]]:
+    if not isinstance(variants, Mapping) or not variants:
+        raise SweepError(f"variants={variants!r} is invalid: expected a mapping of variant "
+                         f"names to lists of section.key=value overrides")
+    points = []
+    for name, spec in variants.items():
+        about = ""
+        overrides = spec if spec is not None else []
+        if isinstance(spec, Mapping):
+            if set(spec) - {"set", "about"} or not isinstance(spec.get("about", ""), str):
+                raise SweepError(f"variants.{name}={spec!r} is invalid: expected the keys set "
+                                 f"(a list of overrides) and about (a description)")
+            overrides, about = spec.get("set", []), spec.get("about", "")
+        if not isinstance(overrides, list) or not all(isinstance(o, str) for o in overrides):
+            raise SweepError(f"variants.{name}={spec!r} is invalid: expected a list of "
+                             f"section.key=value strings")
+        points.append((str(name), list(overrides), about))
+    return points
+
+
+def _seeds(raw: Any) -> tuple[int, ...]:
+    if (not isinstance(raw, list) or not raw or len(set(raw)) != len(raw)
+            or not all(isinstance(s, int) and not isinstance(s, bool) and s >= 0 for s in raw)):
+        raise SweepError(f"seeds={raw!r} is invalid: expected a list of distinct integers >= 0")
+    return tuple(raw)
+
+
+def load_sweep(path: str | Path, overrides: Sequence[str] = (),
+               seeds: Sequence[int] | None = None) -> Sweep:
+    """Parse and validate a sweep file; `overrides` apply to every variant (after `set`).
+
+    Every variant's config is validated as `load_config` would (a bad value is
+    an error naming the variant and the field); `seeds` replaces the file's.
+    """
+    path = Path(path)
+    try:
+        raw = yaml.safe_load(path.read_text())
+    except OSError as error:
+        raise SweepError(f"cannot read sweep {str(path)!r}: {error.strerror}") from None
+    except yaml.YAMLError as error:
+        raise SweepError(f"sweep {str(path)!r} is not valid YAML: {error}") from None
+    if not isinstance(raw, Mapping):
+        raise SweepError(f"sweep {str(path)!r} must be a mapping with keys {list(SPEC_KEYS)}")
+    unknown = sorted(set(raw) - set(SPEC_KEYS))
+    if unknown:
+        raise SweepError(f"unknown key(s) {unknown} in sweep {str(path)!r}; known keys: "
+                         f"{list(SPEC_KEYS)}")
+    kinds = [k for k in ("grid", "random", "variants") if k in raw]
+    if len(kinds) != 1:
+        raise SweepError(f"sweep {str(path)!r} needs exactly one of grid, random or variants, "
+                         f"got {kinds or 'none'}")
+    if "base" not in raw or not isinstance(raw["base"], str):
+        raise SweepError(f"base={raw.get('base')!r} is invalid: give the base config's path, "
+                         f"relative to the sweep file")
+    base_path = (path.parent / raw["base"]).resolve()
+    try:
+        base = yaml.safe_load(base_path.read_text()) or {}
+    except OSError as error:
+        raise SweepError(f"base={raw['base']!r}: cannot read {str(base_path)!r}: "
+                         f"{error.strerror}") from None
+    common = raw.get("set", [])
+    if not isinstance(common, list) or not all(isinstance(o, str) for o in common):
+        raise SweepError(f"set={common!r} is invalid: expected a list of section.key=value")
+    kind = kinds[0]
+    points = {"grid": _grid_points, "random": _random_points,
+              "variants": _explicit_points}[kind](raw[kind])
+    variants = []
+    for name, point, about in points:
+        if not SAFE_NAME.fullmatch(name):
+            raise SweepError(f"variant name {name!r} is invalid: use letters, digits and "
+                             f"._=+- (it names a directory)")
+        try:
+            config = config_from_dict(apply_overrides(base, [*common, *point, *overrides]))
+        except ConfigError as error:
+            raise SweepError(f"variant {name!r}: {error}") from None
+        variants.append(Variant(name, tuple(point), config, about))
+    if len({v.name for v in variants}) != len(variants):
+        raise SweepError(f"sweep {str(path)!r} gives two variants the same name")
+    eval_episodes = raw.get("eval_episodes", variants[0].config.train.eval_episodes)
+    if isinstance(eval_episodes, bool) or not isinstance(eval_episodes, int) or eval_episodes < 1:
+        raise SweepError(f"eval_episodes={eval_episodes!r} is invalid: expected an integer >= 1")
+    varied = tuple(dict.fromkeys(o.partition("=")[0] for v in variants for o in v.overrides))
+    return Sweep(name=path.stem, variants=tuple(variants),
+                 seeds=tuple(seeds) if seeds is not None else _seeds(raw.get("seeds", [0])),
+                 eval_episodes=eval_episodes, varied=varied)
+
+
+def group_members(members: Sequence[Member]) -> list[list[Member]]:
+    """Members split into groups that can share one program (same `static_key`), in order."""
+    groups: dict[str, list[Member]] = {}
+    for member in members:
+        groups.setdefault(static_key(member.config), []).append(member)
+    return list(groups.values())
+
+
+def _finished(member: Member) -> bool:
+    path = latest_checkpoint(member.run_dir)
+    return path is not None and read_meta(path).get("chunks") == len(chunk_sizes(member.config))
+
+
+def _check_spec(out: Path, sweep: Sweep, resume: bool) -> None:
+    path = out / SPEC_FILE
+    if not resume:
+        if out.exists() and any(out.iterdir()):
+            raise RunDirError(f"{str(out)!r} already holds files; pass --resume to continue "
+                              f"the sweep or choose another --run-dir (nothing was overwritten)")
+        write_json(path, sweep.to_json())
+        return
+    if not path.exists():
+        raise RunDirError(f"--resume: {str(out)!r} holds no sweep ({SPEC_FILE} missing)")
+    if json.loads(path.read_text()) != sweep.to_json():
+        raise RunDirError(f"--resume: the sweep differs from the one saved in {str(path)!r}; "
+                          f"resume with the same sweep file, overrides and seeds")
+
+
+def train_sweep(sweep: Sweep, out: str | Path, resume: bool = False,
+                progress: bool = True) -> list[dict[str, Any]]:
+    """Train every member, one vmapped program per group; returns per-group timings.
+
+    With `resume`, finished groups are skipped and the others continue from
+    their latest checkpoints (a group never started starts).
+    """
+    out = Path(out)
+    _check_spec(out, sweep, resume)
+    timings = []
+    for index, group in enumerate(group_members(sweep.members(out))):
+        if all(_finished(member) for member in group):
+            continue
+        started = [(member.run_dir / CONFIG_FILE).exists() for member in group]
+        if any(started) and not all(started):
+            missing = [str(m.run_dir) for m, s in zip(group, started, strict=True) if not s]
+            raise RunDirError(f"--resume: group {index} is only partly started ({missing} "
+                              f"hold no run); remove its members' dirs to start it again")
+        start = time.perf_counter()
+        run_members(group, resume=all(started), progress=progress)
+        timings.append({"group": index, "members": len(group),
+                        "seconds": time.perf_counter() - start})
+    return timings
+
+
+def summarize_sweep(sweep: Sweep, out: str | Path, seed: int = 0) -> list[dict[str, Any]]:
+    """Evaluate every variant's best policies on the same fresh episodes; rank them.
+
+    Each seed's best greedy policy plays `sweep.eval_episodes` episodes (the same
+    for every variant, drawn from `seed`) at the variants' swarm size, and the
+    intercept heuristic plays them once. Writes `summary.csv` (one row per
+    variant, best first), `summary.json` (with the heuristic) and `summary.png`.
+    """
+    from uavdef_jax.experiments.sweep_eval import evaluate_sweep
+
+    out = Path(out)
+    rows, heuristic = [], None
+    for variant in sweep.variants:
+        size = variant.config.env.num_uavs
+        result = evaluate_sweep(out / variant.name, [size], sweep.eval_episodes, seed=seed,
+                                baselines=["intercept"] if heuristic is None else [])
+        if heuristic is None:
+            heuristic = result["baselines"][str(size)].get("intercept")
+        s = result["sizes"][str(size)]
+        config = config_to_dict(variant.config)
+        rows.append({
+            "variant": variant.name,
+            **({"about": variant.about} if any(v.about for v in sweep.variants) else {}),
+            **{name: _format_value(config[name.split(".")[0]][name.split(".")[1]])
+               for name in sweep.varied if name.count(".") == 1},
+            "mean_success": s["mean_success"],
+            "t_low": s["t_ci95"][0], "t_high": s["t_ci95"][1],
+            "wilson_low": s["pooled"]["success_ci95"][0],
+            "wilson_high": s["pooled"]["success_ci95"][1],
+            "seed_min": s["seed_min"], "seed_max": s["seed_max"],
+            "crash_rate": s["mean_crash_rate"],
+            "per_seed": " ".join(f"{v['success_rate']:.4f}" for v in s["seeds"].values()),
+            "episodes_per_seed": s["episodes"],
+        })
+    rows.sort(key=lambda row: -row["mean_success"])
+    for rank, row in enumerate(rows, start=1):
+        row["rank"] = rank
+    columns = ["rank", *rows[0]] if rows else ["rank"]
+    columns = list(dict.fromkeys(columns))
+    with open(out / SUMMARY_CSV, "w", newline="") as handle:
+        writer = csv.DictWriter(handle, fieldnames=columns)
+        writer.writeheader()
+        writer.writerows(rows)
+    write_json(out / SUMMARY_JSON, {"sweep": sweep.name, "seeds": list(sweep.seeds),
+                                    "episodes_per_seed": sweep.eval_episodes,
+                                    "episode_seed": seed, "intercept": heuristic,
+                                    "variants": rows})
+    from uavdef_jax.viz.curves import save_figure
+    from uavdef_jax.viz.results import plot_sweep_summary
+
+    save_figure(plot_sweep_summary(rows, heuristic), out / SUMMARY_FIGURE)
+    return rows
+
+
+def format_summary_table(rows: Sequence[Mapping[str, Any]]) -> str:
+    """Markdown: rank, variant, mean success over seeds [t interval], pooled Wilson, per seed."""
+    lines = ["| rank | variant | success, mean over seeds | 95% t interval | pooled 95% Wilson "
+             "| per seed | crash rate |", "|---|---|---|---|---|---|---|"]
+    for row in rows:
+        lines.append(
+            f"| {row['rank']} | {row['variant']} | {row['mean_success']:.2%} | "
+            f"[{row['t_low']:.2%}, {row['t_high']:.2%}] | "
+            f"[{row['wilson_low']:.2%}, {row['wilson_high']:.2%}] | {row['per_seed']} | "
+            f"{row['crash_rate']:.2%} |")
+    return "\n".join(lines)

@@ -1,0 +1,78 @@
+"""Hyperparameters that one compiled program can vary across its members.
+
+A value that changes no shape and no control flow of the fused program (a
+learning rate, gamma, a noise scale, a PER exponent...) can be a traced array:
+members of a sweep that differ only in such values, and in their seeds, train
+in one vmapped program (`TRACEABLE_FIELDS`). Every other field (layer sizes,
+`num_envs`, the batch size, n-step, the replay kind...) shapes the program, so
+members that differ there are compiled separately (`static_key` groups them).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from collections.abc import Sequence
+
+import numpy as np
+
+from uavdef_jax.config import Config, config_to_dict
+
+# Dotted config fields the program reads only as numbers (traced inside a sweep).
+TRACEABLE_FIELDS = (
+    "agent.actor_lr", "agent.critic_lr", "agent.gamma", "agent.target_sliding_factor",
+    "agent.target_update_period", "agent.noise_sigma_min", "agent.noise_sigma_max",
+    "agent.noise_final_fraction", "agent.noise_correlation", "agent.critic_v_min",
+    "agent.critic_v_max", "agent.reward_scale", "agent.max_grad_norm",
+    "agent.lr_final_fraction", "agent.target_noise_sigma", "agent.target_noise_clip",
+    "agent.actor_preactivation_penalty", "agent.policy_average",
+    "replay.alpha", "replay.mu", "replay.b", "replay.beta_start", "replay.beta_end",
+    "replay.priority_eps",
+)
+SEED_FIELD = "train.seed"
+
+
+def field_value(config: Config, name: str):
+    """The value of the dotted field `name` (``agent.gamma``) of `config`."""
+    section, key = name.split(".")
+    return getattr(getattr(config, section), key)
+
+
+def static_key(config: Config) -> str:
+    """What must be equal for two configs to train in one program: every field that
+    is neither traceable nor the seed, as canonical JSON."""
+    raw = config_to_dict(config)
+    for name in (*TRACEABLE_FIELDS, SEED_FIELD):
+        section, key = name.split(".")
+        del raw[section][key]
+    return json.dumps(raw, sort_keys=True)
+
+
+def swept_fields(configs: Sequence[Config]) -> tuple[str, ...]:
+    """The traceable fields whose values differ among `configs` (in `TRACEABLE_FIELDS` order)."""
+    return tuple(name for name in TRACEABLE_FIELDS
+                 if len({field_value(c, name) for c in configs}) > 1)
+
+
+def stacked_values(configs: Sequence[Config], names: Sequence[str]) -> tuple[np.ndarray, ...]:
+    """Per field of `names`, the members' values [len(configs)] (int32 or float32)."""
+    values = []
+    for name in names:
+        column = [field_value(c, name) for c in configs]
+        dtype = np.int32 if isinstance(column[0], int) else np.float32
+        values.append(np.asarray(column, dtype))
+    return tuple(values)
+
+
+def with_values(config: Config, names: Sequence[str], values: Sequence) -> Config:
+    """`config` with the fields `names` set to `values` (arrays, traced in a sweep).
+
+    Not validated: the members were, as concrete configs, before they were stacked.
+    """
+    sections = {}
+    for name, value in zip(names, values, strict=True):
+        section, key = name.split(".")
+        sections.setdefault(section, {})[key] = value
+    return dataclasses.replace(config, **{
+        section: dataclasses.replace(getattr(config, section), **fields)
+        for section, fields in sections.items()})
