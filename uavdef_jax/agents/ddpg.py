@@ -11,6 +11,7 @@ small pure functions so that each can be tested against hand-computed values;
 
 from __future__ import annotations
 
+import numbers
 from typing import Any, NamedTuple
 
 import jax
@@ -144,9 +145,12 @@ def correlated_noise(key, previous, correlation: float):
 
     previous: any shape. Started from zeros or from N(0, 1), every value keeps
     std at most 1; the correlation time is dt / (1 - rho) (rho = 0: white noise,
-    the same draws as `add_exploration_noise` with the same key).
+    the same draws as `add_exploration_noise` with the same key). `correlation`
+    may be traced (a sweep); a concrete 0 returns the draws themselves.
     """
     innovation = jax.random.normal(key, previous.shape, previous.dtype)
+    if isinstance(correlation, numbers.Real) and correlation == 0:
+        return innovation
     return correlation * previous + jnp.sqrt(1.0 - correlation**2) * innovation
 
 
@@ -180,7 +184,10 @@ def _optimizer(name: str, schedule: optax.Schedule, max_grad_norm: float):
     """The optimiser `name` after `clip_by_global_norm`; a norm of 0 (which may be
     traced) clips nothing, so that a sweep can vary it in one program."""
     base = {"rmsprop": optax.rmsprop, "adam": optax.adam, "sgd": optax.sgd}[name](schedule)
-    max_norm = jnp.where(jnp.asarray(max_grad_norm) > 0, max_grad_norm, jnp.inf)
+    if isinstance(max_grad_norm, numbers.Real):  # a concrete value: 0 clips nothing
+        max_norm = max_grad_norm if max_grad_norm > 0 else float("inf")
+    else:  # traced (a sweep member)
+        max_norm = jnp.where(max_grad_norm > 0, max_grad_norm, jnp.inf)
     return optax.chain(optax.clip_by_global_norm(max_norm), base)
 
 
