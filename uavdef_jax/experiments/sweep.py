@@ -46,6 +46,7 @@ import yaml
 
 from uavdef_jax.config import Config, ConfigError, apply_overrides, config_from_dict, config_to_dict
 from uavdef_jax.evaluation.report import write_json
+from uavdef_jax.experiments.sweep_eval import evaluate_sweep
 from uavdef_jax.training.checkpoint import latest_checkpoint, read_meta
 from uavdef_jax.training.runner import (
     CONFIG_FILE,
@@ -324,8 +325,6 @@ def summarize_sweep(sweep: Sweep, out: str | Path, seed: int = 0) -> list[dict[s
     intercept heuristic plays them once. Writes `summary.csv` (one row per
     variant, best first), `summary.json` (with the heuristic) and `summary.png`.
     """
-    from uavdef_jax.experiments.sweep_eval import evaluate_sweep
-
     out = Path(out)
     rows, heuristic = [], None
     for variant in sweep.variants:
@@ -363,7 +362,7 @@ def summarize_sweep(sweep: Sweep, out: str | Path, seed: int = 0) -> list[dict[s
                                     "episodes_per_seed": sweep.eval_episodes,
                                     "episode_seed": seed, "intercept": heuristic,
                                     "variants": rows})
-    from uavdef_jax.viz.curves import save_figure
+    from uavdef_jax.viz.curves import save_figure  # matplotlib, only when a summary is drawn
     from uavdef_jax.viz.results import plot_sweep_summary
 
     save_figure(plot_sweep_summary(rows, heuristic), out / SUMMARY_FIGURE)

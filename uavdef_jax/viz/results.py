@@ -322,16 +322,18 @@ def plot_sweep_summary(rows: Sequence[Mapping[str, Any]],
     high = np.array([row["t_high"] for row in rows]) - means
     ax.barh(positions, means, xerr=np.nan_to_num([low, high]), color="tab:blue", alpha=0.6,
             capsize=3)
+    lowest = float(np.min(means))
     for position, row in zip(positions, rows, strict=True):
         seeds = [float(v) for v in str(row["per_seed"]).split()]
         ax.plot(seeds, [position] * len(seeds), "k.", ms=4)
+        lowest = min([lowest, *seeds])
     if heuristic is not None:
         ax.axvline(heuristic[SUCCESS], color=BASELINE_COLORS["intercept"], ls="--",
                    label=f"intercept {heuristic[SUCCESS]:.1%}")
         ax.legend(fontsize=8, loc="lower left")
     ax.set_yticks(positions, [row["variant"] for row in rows], fontsize=8)
     ax.set_xlabel("greedy success rate (mean over seeds, t 95% interval)")
-    ax.set_xlim(max(0.0, float(np.min(means)) - 0.1), 1.0)
+    ax.set_xlim(max(0.0, lowest - 0.05), 1.0)
     ax.grid(alpha=0.3, axis="x")
     episodes = rows[0].get("episodes_per_seed", "?")
     fig.suptitle(f"sweep summary ({episodes} episodes per seed)")
