@@ -41,7 +41,10 @@ def test_one_step_is_n_step_with_a_window_of_one():
     one = one_step_transition(Step(*[x[0] for x in steps]), GAMMA)
     window = n_step_transition(steps, GAMMA)
     for a, b in zip(one, window, strict=True):
-        np.testing.assert_allclose(a, b)
+        if a is None:  # the neighbour fields, set only for a critic of the neighbours' actions
+            assert b is None
+        else:
+            np.testing.assert_allclose(a, b)
     assert float(one.discount[0]) == GAMMA  # a timeout still bootstraps
 
 
