@@ -60,10 +60,10 @@ train:
   total_env_steps: 4480000
   steps_per_iteration: 1
   replay_ratio: 0.8
-  warmup_env_steps: 6400
+  warmup_env_steps: 245760
   num_chunks: 20
   checkpoint_every_chunks: 10
-  seed: 2
+  seed: 4
   eval_episodes: 2048
   greedy_eval_episodes: 4096
   greedy_eval_every_chunks: 1
