@@ -11,8 +11,10 @@ import uavdef_jax
 from uavdef_jax.agents import Transition, make_ddpg
 from uavdef_jax.config import AgentConfig, config_from_dict
 from uavdef_jax.env.sensing import nearest_neighbours
+from uavdef_jax.evaluate import evaluate_run
 from uavdef_jax.training.neighbours import neighbour_slots, with_neighbour_context
-from uavdef_jax.training.program import make_trainer
+from uavdef_jax.training.runner import run_training
+from uavdef_jax.viz.curves import load_metrics
 
 SCALE = (2.0, 1.0)
 SLOTS = 3
@@ -135,7 +137,7 @@ def test_an_observation_without_neighbour_slots_is_refused():
         make_ddpg(AgentConfig(critic_neighbour_actions=True), SCALE, num_neighbours=0)
 
 
-def test_trainer_stores_the_neighbour_context_of_every_transition():
+def test_trainer_stores_the_neighbour_context_of_every_transition(tmp_path):
     config = config_from_dict({
         "agent": {"actor_hidden": [16], "critic_hidden": [16], "n_step": 3,
                   "critic_neighbour_actions": True, "twin_critics": True,
@@ -144,12 +146,11 @@ def test_trainer_stores_the_neighbour_context_of_every_transition():
         "train": {"num_envs": 4, "total_env_steps": 4 * 40, "warmup_env_steps": 4 * 5,
                   "replay_ratio": 1.6},
     })
-    trainer = make_trainer(config)
-    state, metrics = jax.jit(lambda s: trainer.run_iterations(s, 40))(
-        trainer.init(jax.random.key(0)))
+    result = run_training(config, tmp_path / "run", progress=False)
+    state, metrics = result.state, load_metrics(tmp_path / "run" / "metrics.csv")
     stored = state.replay.experience
     size = int(state.replay.size)
-    assert size == 40 * 4 * 5 and int(np.sum(metrics.updates)) > 0
+    assert size == 40 * 4 * 5 and metrics["updates"][-1] > 0
     assert stored.neighbour_action.shape[1:] == (SLOTS, 2)
     assert stored.next_neighbour_obs.shape[1:] == (SLOTS, 34)
     team = jax.tree.map(lambda x: x[:size].reshape((-1, 5) + x.shape[1:]), stored)
@@ -157,4 +158,7 @@ def test_trainer_stores_the_neighbour_context_of_every_transition():
         team._replace(neighbour_action=None, next_neighbour_obs=None), SLOTS)
     np.testing.assert_array_equal(team.neighbour_action, expected.neighbour_action)
     np.testing.assert_array_equal(team.next_neighbour_obs, expected.next_neighbour_obs)
-    assert np.all(np.isfinite(np.asarray(metrics.critic_loss_sum)))
+    assert np.isfinite(metrics["critic_loss"][-1])  # NaN only in chunks without updates
+    # Its policy evaluates like any other (the critic's inputs play no part).
+    summary = evaluate_run(tmp_path / "run", episodes=16, figures=False, baselines=[])
+    assert summary["learned"]["episodes"] == 16

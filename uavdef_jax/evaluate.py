@@ -115,7 +115,8 @@ class LoadedPolicy(NamedTuple):
 
 def _load(config: Config, source: Path, path: Path) -> LoadedPolicy:
     params = config.env.make_params()
-    agent = make_ddpg(config.agent, (params.accel_tangential_max, params.accel_normal_max))
+    agent = make_ddpg(config.agent, (params.accel_tangential_max, params.accel_normal_max),
+                      num_neighbours=params.num_neighbours)
     actor_params = restore_actor(agent, params, path)
     return LoadedPolicy(config, agent, actor_params, path, read_meta(path), source)
 
