@@ -67,6 +67,7 @@ bench: $(BENCH_STAMP)
 	$(PY) -m benchmarks.replay
 	$(PY) -m benchmarks.train
 	$(PY) -m benchmarks.seeds
+	$(PY) -m benchmarks.sweep
 
 clean:
 	rm -rf $(VENV) .pytest_cache .ruff_cache .hypothesis

@@ -139,3 +139,21 @@ def test_seeds_benchmark_times_both_index_variants_and_they_agree(tmp_path):
     assert report["config"]["updates_per_iteration"] >= 1
     assert report["max_abs_actor_param_diff"] < 1e-4 and report["speedup_best"] > 0
     assert "## Seeds in one program" in markdown.read_text()
+
+
+def test_sweep_benchmark_times_one_program_against_runs_one_by_one(tmp_path):
+    from benchmarks import sweep
+
+    markdown = tmp_path / "BENCHMARKS.md"
+    markdown.write_text("# Benchmarks\n")
+    out = tmp_path / "sweep.json"
+    assert sweep.main(["--sizes", "2", "--num-envs", "4", "--iterations", "2",
+                       "--set", "agent.actor_hidden=[16]", "agent.critic_hidden=[16]",
+                       "replay.batch_size=16", "replay.capacity=1024",
+                       "--out", str(out), "--markdown", str(markdown)]) == 0
+    report = json.loads(out.read_text())
+    assert [row["members"] for row in report["sizes"]] == [2]
+    for row in report["sizes"]:
+        assert row["one_program"]["run_s"] > 0 and row["one_by_one"]["run_s"] > 0
+        assert row["speedup_with_compile"] > 0
+    assert "## Sweeps in one program" in markdown.read_text()
