@@ -162,3 +162,44 @@ def test_the_shipped_sweeps_load(path):
     base = load_config("configs/default.yaml")
     assert sweep.variants and len(group_members(sweep.members(Path("out")))) >= 1
     assert all(v.config.train.num_envs == base.train.num_envs for v in sweep.variants)
+
+
+@pytest.mark.filterwarnings("ignore::uavdef_jax.config.LearningBudgetWarning")
+def test_every_traceable_field_can_vary_inside_one_program():
+    import jax
+
+    from uavdef_jax.config import config_from_dict
+    from uavdef_jax.training.program import make_trainer
+    from uavdef_jax.training.traced import TRACEABLE_FIELDS, stacked_values, with_values
+
+    raw = {**BASE, "agent": {**BASE["agent"], "critic_bins": 5, "critic_output": "linear",
+                             "twin_critics": True, "policy_delay": 2, "max_grad_norm": 1.0,
+                             "target_noise_sigma": 0.2, "actor_preactivation_penalty": 0.01,
+                             "policy_average": 0.9, "noise_correlation": 0.9,
+                             "lr_final_fraction": 0.1}}
+    other = {"agent": {"actor_lr": 1e-3, "critic_lr": 1e-2, "gamma": 0.9,
+                       "target_sliding_factor": 0.5, "target_update_period": 3,
+                       "noise_sigma_min": 0.1, "noise_sigma_max": 0.3,
+                       "noise_final_fraction": 0.5, "noise_correlation": 0.0,
+                       "critic_v_min": -3.0, "critic_v_max": 3.0, "reward_scale": 0.1,
+                       "max_grad_norm": 0.0, "lr_final_fraction": 1.0,
+                       "target_noise_sigma": 0.0, "target_noise_clip": 0.3,
+                       "actor_preactivation_penalty": 0.0, "policy_average": 0.0},
+             "replay": {"alpha": 0.3, "mu": 2.0, "b": 0.1, "beta_start": 0.2, "beta_end": 0.8,
+                        "priority_eps": 0.01}}
+    configs = [config_from_dict(raw), config_from_dict(
+        {name: {**raw.get(name, {}), **other.get(name, {})} for name in {*raw, *other}})]
+    names = TRACEABLE_FIELDS
+    assert all(len({str(c) for c in stacked_values(configs, (name,))[0]}) == 2 for name in names)
+    trainer = make_trainer(configs[0])
+    states = jax.vmap(trainer.init)(jax.random.split(jax.random.key(0), 2))
+    first = configs[0].warmup_iterations
+
+    def run(values, state):
+        member = make_trainer(with_values(configs[0], names, values))
+        return member.run_iterations(state, 4, first)
+
+    states, metrics = jax.jit(jax.vmap(run))(stacked_values(configs, names), states)
+    assert np.all(np.asarray(metrics.updates) > 0)
+    assert np.all(np.isfinite(np.asarray(metrics.critic_loss_sum)))
+    assert not np.allclose(np.asarray(metrics.noise_sigma[0]), np.asarray(metrics.noise_sigma[1]))
