@@ -56,7 +56,7 @@ results: $(STAMP)
 	$(PY) train.py --config configs/paper.yaml --seeds 0 1 --run-dir runs/paper-seeds \
 		$$(test -f runs/paper-seeds/seed_0/config.yaml && echo --resume)
 	$(PY) -m uavdef_jax.experiments.sweep_eval --run-dir runs/paper-seeds --num-uavs 5 --episodes 10000
-	$(PY) -m uavdef_jax.export --run-dir runs/default-seeds/seed_0 --out pretrained/default-5uav \
+	$(PY) -m uavdef_jax.export --run-dir runs/default-seeds/seed_4 --out pretrained/default-5uav \
 		--force
 	$(PY) -m uavdef_jax.experiments.figures --sweep runs/default-seeds --policy pretrained/default-5uav \
 		--out docs/figures
