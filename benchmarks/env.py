@@ -416,6 +416,12 @@ def update_markdown(path: Path, section: str,
     path.write_text(text)
 
 
+def machine_line(machine: dict, command: str) -> str:
+    """The Markdown line naming the machine, JAX and the command of a benchmark section."""
+    return (f"Machine: {machine['cpu']}, {machine['cores']} cores, JAX {machine['jax']} "
+            f"({machine['backend']}), {machine['date']}. Command: `{command}`.")
+
+
 def write_report(report: dict, out: Path, markdown: Path, section: str,
                  markers: tuple[str, str] = (MARKER_START, MARKER_END)) -> None:
     """Write the JSON report to `out` and its section into the `markdown` file; say so."""

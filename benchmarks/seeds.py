@@ -27,7 +27,7 @@ from typing import Any
 import jax
 import numpy as np
 
-from benchmarks.env import _positive_int, machine_info, write_report
+from benchmarks.env import _positive_int, machine_info, machine_line, write_report
 from uavdef_jax.config import LearningBudgetWarning, load_config
 from uavdef_jax.training.program import make_trainer
 
@@ -116,8 +116,7 @@ def markdown_section(report: dict[str, Any], command: str) -> str:
         MARKERS[0],
         "## Seeds in one program",
         "",
-        f"Machine: {machine['cpu']}, {machine['cores']} cores, JAX {machine['jax']} "
-        f"({machine['backend']}), {machine['date']}. Command: `{command}`.",
+        machine_line(machine, command),
         "",
         f"{config['seeds']} seeds of `{Path(config['config']).name}` vmapped, "
         f"{config['num_envs']} envs each, gradient updates per iteration: "

@@ -26,7 +26,7 @@ from typing import Any
 import jax
 import numpy as np
 
-from benchmarks.env import _positive_int, machine_info, write_report
+from benchmarks.env import _positive_int, machine_info, machine_line, write_report
 from uavdef_jax.config import LearningBudgetWarning, load_config
 from uavdef_jax.training.program import make_trainer
 from uavdef_jax.training.traced import stacked_values, with_values
@@ -126,8 +126,7 @@ def markdown_section(report: dict[str, Any], command: str) -> str:
         MARKERS[0],
         "## Sweeps in one program",
         "",
-        f"Machine: {machine['cpu']}, {machine['cores']} cores, JAX {machine['jax']} "
-        f"({machine['backend']}), {machine['date']}. Command: `{command}`.",
+        machine_line(machine, command),
         "",
         f"S members of `{Path(config['config']).name}` at {config['num_envs']} envs that "
         f"differ in a traced value ({', '.join(config['swept'])}), {config['iterations']} "
