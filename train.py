@@ -42,6 +42,14 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--set", dest="overrides", action="append", default=[],
                         metavar="SECTION.KEY=VALUE",
                         help="override a config value, e.g. --set agent.gamma=0.95 (repeatable)")
+    parser.add_argument("--devices", type=int, metavar="N",
+                        help="train data-parallel over N devices (train.num_devices): on a "
+                             "CPU, one per core")
+    parser.add_argument("--distributed", action="store_true",
+                        help="join a multi-process run (jax.distributed) from "
+                             "JAX_COORDINATOR_ADDRESS, JAX_NUM_PROCESSES and JAX_PROCESS_ID "
+                             "or the cluster's own variables; --devices then counts the "
+                             "devices of all processes (docs/scaling.md)")
     parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     return parser.parse_args(argv)
 
@@ -72,13 +80,14 @@ def _run_sweep(args: argparse.Namespace, overrides: list[str]) -> int:
     )
     from uavdef_jax.training.checkpoint import CheckpointError
     from uavdef_jax.training.runner import RunDirError
+    from uavdef_jax.training.sharding import DeviceError
 
     try:
         sweep = load_sweep(args.sweep, overrides, seeds=args.seeds)
         out = args.run_dir or Path("runs") / sweep.name
         timings = train_sweep(sweep, out, resume=args.resume, progress=not args.no_progress)
         rows = summarize_sweep(sweep, out)
-    except (ConfigError, CheckpointError, RunDirError) as error:
+    except (ConfigError, CheckpointError, RunDirError, DeviceError) as error:
         print(f"train.py: error: {error}", file=sys.stderr)
         return 2
     for timing in timings:
@@ -91,19 +100,31 @@ def _run_sweep(args: argparse.Namespace, overrides: list[str]) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
+    from uavdef_jax.training.sharding import DeviceError, start_devices
+
+    try:
+        start_devices(distributed=args.distributed)
+    except DeviceError as error:
+        print(f"train.py: error: {error}", file=sys.stderr)
+        return 2
     from uavdef_jax.config import ConfigError
     from uavdef_jax.training.checkpoint import CheckpointError
     from uavdef_jax.training.runner import RunDirError, run_training
 
     overrides = list(args.overrides)
     for flag, key in (("num_envs", "train.num_envs"), ("total_env_steps", "train.total_env_steps"),
-                      ("seed", "train.seed")):
+                      ("seed", "train.seed"), ("devices", "train.num_devices")):
         if getattr(args, flag) is not None:
             overrides.append(f"{key}={getattr(args, flag)}")
     if args.sweep is not None:
         if args.config is not None or args.seed is not None:
             print("train.py: error: --sweep takes its base config and seeds from the sweep "
                   "file; drop --config and --seed (--seeds replaces the file's seeds)",
+                  file=sys.stderr)
+            return 2
+        if args.distributed:
+            print("train.py: error: --sweep does not run --distributed yet; train the sweep "
+                  "on one host (its members and --devices share that host's devices)",
                   file=sys.stderr)
             return 2
         return _run_sweep(args, overrides)
@@ -115,7 +136,7 @@ def main(argv: list[str] | None = None) -> int:
         run_dir = args.run_dir or Path("runs") / default_name
         result = run_training(config, run_dir, resume=args.resume, progress=not args.no_progress,
                               seeds=args.seeds)
-    except (ConfigError, CheckpointError, RunDirError) as error:
+    except (ConfigError, CheckpointError, RunDirError, DeviceError) as error:
         print(f"train.py: error: {error}", file=sys.stderr)
         return 2
     rows = result.seed_rows or ([result.last_row] if result.last_row else [])

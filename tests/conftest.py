@@ -1,12 +1,19 @@
-"""Shared fixtures: compiled batched env functions are built once per session."""
+"""Shared fixtures: compiled batched env functions are built once per session.
+
+The session has two XLA CPU devices (as train.py gives a 2-core machine), so that
+the data-parallel tests can shard; one-device programs still run on one.
+"""
 
 from __future__ import annotations
 
 import jax
-import pytest
-from hypothesis import HealthCheck, settings
 
-import uavdef_jax
+jax.config.update("jax_num_cpu_devices", 2)
+
+import pytest  # noqa: E402
+from hypothesis import HealthCheck, settings  # noqa: E402
+
+import uavdef_jax  # noqa: E402
 
 settings.register_profile(
     "ci", max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow]

@@ -199,6 +199,10 @@ class TrainConfig:
         `greedy_eval_every_chunks` chunks to log `greedy_success_rate` and keep
         the best policy in `<run_dir>/best_policy` (0 disables).
     greedy_eval_every_chunks: chunks between two greedy evaluations.
+    num_devices: devices the run is data-parallel over (`uavdef_jax.training.sharding`):
+        each holds num_envs / num_devices env slots and replay.capacity / num_devices
+        transitions, samples replay.batch_size / num_devices of them per update, and the
+        gradients are averaged over the devices. 1: the plain one-device program.
     """
 
     num_envs: int = 64
@@ -212,6 +216,7 @@ class TrainConfig:
     eval_episodes: int = 2048
     greedy_eval_episodes: int = 256
     greedy_eval_every_chunks: int = 1
+    num_devices: int = 1
 
 
 @dataclasses.dataclass(frozen=True)
@@ -298,7 +303,7 @@ _POSITIVE = {
     "replay.capacity", "replay.batch_size", "replay.mu", "replay.priority_eps",
     "train.num_envs", "train.total_env_steps", "train.steps_per_iteration",
     "train.num_chunks", "train.checkpoint_every_chunks", "train.eval_episodes",
-    "train.greedy_eval_every_chunks",
+    "train.greedy_eval_every_chunks", "train.num_devices",
     "env.num_uavs",
 }
 _NON_NEGATIVE = {
@@ -447,7 +452,22 @@ def _check_consistency(config: Config) -> Config:
             f"train.warmup_env_steps={config.train.warmup_env_steps} is invalid: the warm-up "
             f"adds {warmup_transitions} transitions, fewer than replay.batch_size="
             f"{config.replay.batch_size}")
+    _check_divisible_by_devices(config)
     return config
+
+
+def _check_divisible_by_devices(config: Config) -> None:
+    """Every per-device share of a sharded run must be whole."""
+    devices = config.train.num_devices
+    shares = {"train.num_envs": config.train.num_envs, "replay.capacity": config.replay.capacity,
+              "replay.batch_size": config.replay.batch_size}
+    if config.replay.staging:
+        shares["the transitions kept by the staging filter per iteration"] = (
+            config.transitions_added_per_iteration)
+    for name, value in shares.items():
+        if value % devices:
+            raise ConfigError(f"train.num_devices={devices} is invalid: {name}={value} is not "
+                              f"a multiple of it (every device holds an equal share)")
 
 
 def learning_budget_problems(config: Config) -> list[str]:

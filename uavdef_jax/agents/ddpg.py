@@ -148,7 +148,13 @@ def correlated_noise(key, previous, correlation: float):
     the same draws as `add_exploration_noise` with the same key). `correlation`
     may be traced (a sweep); a concrete 0 returns the draws themselves.
     """
-    innovation = jax.random.normal(key, previous.shape, previous.dtype)
+    return ar1_step(previous, jax.random.normal(key, previous.shape, previous.dtype),
+                    correlation)
+
+
+def ar1_step(previous, innovation, correlation: float):
+    """rho * previous + sqrt(1 - rho^2) * innovation (`correlated_noise` with given
+    N(0, 1) draws, of the shape of `previous`); a concrete rho = 0 returns `innovation`."""
     if isinstance(correlation, numbers.Real) and correlation == 0:
         return innovation
     return correlation * previous + jnp.sqrt(1.0 - correlation**2) * innovation
@@ -204,6 +210,9 @@ class DDPG:
     actor_lr_schedule: optax.Schedule = struct.field(pytree_node=False)  # of actor steps
     critic_lr_schedule: optax.Schedule = struct.field(pytree_node=False)  # of updates
     num_neighbours: int = struct.field(pytree_node=False, default=0)  # actions the critic adds
+    # Mesh axis over which gradients are averaged (data-parallel learning inside
+    # `shard_map`), or None on one device.
+    gradient_axis: str | None = struct.field(pytree_node=False, default=None)
 
     def init(self, key: jax.Array, obs_dim: int) -> DDPGState:
         """Fresh networks; targets start equal to (copies of) the eval networks.
@@ -373,9 +382,17 @@ class DDPG:
         """(actor loss, new actor params, new actor optimiser state)."""
         actor_loss, actor_grads = jax.value_and_grad(self.actor_loss)(
             state.actor_params, critic_params, batch.obs, batch.neighbour_action)
+        actor_grads = self._averaged_over_devices(actor_grads)
         updates, actor_opt_state = self.actor_optimizer.update(
             actor_grads, state.actor_opt_state, state.actor_params)
         return actor_loss, optax.apply_updates(state.actor_params, updates), actor_opt_state
+
+    def _averaged_over_devices(self, grads: Params) -> Params:
+        """`grads` averaged over `gradient_axis` (each device's batch is a slice of the
+        global one, all of the same size), so every device applies the same step."""
+        if self.gradient_axis is None:
+            return grads
+        return jax.lax.pmean(grads, self.gradient_axis)
 
     def update(
         self, state: DDPGState, batch: Transition, weights: jax.Array,
@@ -398,6 +415,7 @@ class DDPG:
         (critic_loss, (td, q)), critic_grads = jax.value_and_grad(
             self.critic_loss, has_aux=True)(state.critic_params, state, batch, weights,
                                             noise_key)
+        critic_grads = self._averaged_over_devices(critic_grads)
         updates, critic_opt_state = self.critic_optimizer.update(
             critic_grads, state.critic_opt_state, state.critic_params)
         critic_params = optax.apply_updates(state.critic_params, updates)
@@ -441,7 +459,8 @@ def actor_updates(num_updates: int, policy_delay: int) -> int:
 
 
 def make_ddpg(config: AgentConfig, action_scale: tuple[float, float],
-              num_updates: int = 0, num_neighbours: int = 0) -> DDPG:
+              num_updates: int = 0, num_neighbours: int = 0,
+              gradient_axis: str | None = None) -> DDPG:
     """Bind the networks and optimisers of `config`.
 
     Args:
@@ -453,6 +472,8 @@ def make_ddpg(config: AgentConfig, action_scale: tuple[float, float],
         num_neighbours: the env's neighbour slots k. With
             `critic_neighbour_actions` the critic reads their k actions (k >= 1
             needed); otherwise unused.
+        gradient_axis: average the gradients over this mesh axis (`jax.lax.pmean`),
+            for a learner whose batch is split over devices inside `shard_map`.
     """
     if config.critic_neighbour_actions and num_neighbours < 1:
         raise ValueError("critic_neighbour_actions needs an observation with neighbour slots "
@@ -474,6 +495,7 @@ def make_ddpg(config: AgentConfig, action_scale: tuple[float, float],
         actor_lr_schedule=actor_lr,
         critic_lr_schedule=critic_lr,
         num_neighbours=num_neighbours if config.critic_neighbour_actions else 0,
+        gradient_axis=gradient_axis,
     )
 
 

@@ -23,11 +23,12 @@ and can be vmapped over seeds. `make_trainer(config)` exposes the pieces
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
 from flax import struct
+from jax.sharding import PartitionSpec as P
 
 from uavdef_jax.agents.ddpg import (
     DDPG,
@@ -35,8 +36,8 @@ from uavdef_jax.agents.ddpg import (
     Transition,
     UpdateMetrics,
     actor_updates,
+    ar1_step,
     average_decay,
-    correlated_noise,
     exploration_scales,
     make_ddpg,
     noise_multiplier,
@@ -57,6 +58,14 @@ from uavdef_jax.replay import (
 )
 from uavdef_jax.training.neighbours import with_neighbour_context
 from uavdef_jax.training.nstep import Step, n_step_transition, one_step_transition, push
+from uavdef_jax.training.sharding import (
+    DATA_AXIS,
+    device_layout,
+    device_mesh,
+    device_view,
+    local_view,
+    state_specs,
+)
 
 NUM_GUIDANCE_LAWS = 2
 TARGET_NOISE_STREAM = 1  # folded into each update's key for target policy smoothing
@@ -103,8 +112,25 @@ class Trainer:
     agent: DDPG = struct.field(pytree_node=False)
     replay: Replay = struct.field(pytree_node=False)
 
+    @property
+    def num_shards(self) -> int:
+        """Devices the run is split over (`train.num_devices`)."""
+        return self.config.train.num_devices
+
+    @property
+    def local_num_envs(self) -> int:
+        """Env slots of one device: num_envs / num_devices."""
+        return self.config.train.num_envs // self.num_shards
+
     def init(self, key: jax.Array) -> TrainState:
-        """Fresh networks, an empty buffer and `num_envs` freshly reset episodes."""
+        """Fresh networks, an empty buffer and `num_envs` freshly reset episodes.
+
+        With `num_devices` D > 1 the state is in the device layout of
+        `uavdef_jax.training.sharding`: the env slots, the noise, the n-step
+        window and the buffer gain a leading axis of D, the device's share (the
+        same episodes as on one device, split in order; an empty buffer of
+        capacity / D each).
+        """
         agent_key, reset_key, next_key = jax.random.split(key, 3)
         num_envs = self.config.train.num_envs
         obs, env_state = jax.vmap(self.env.reset, (0, None))(
@@ -133,7 +159,7 @@ class Trainer:
                           terminated=jnp.zeros(shape, jnp.float32),
                           done=jnp.zeros(shape, jnp.float32))
         noise = jnp.zeros((num_envs, self.env_params.num_uavs, 2), jnp.float32)
-        return TrainState(
+        state = TrainState(
             agent=self.agent.init(agent_key, obs_dim),
             replay=self.replay.init(example),
             env_state=env_state,
@@ -144,6 +170,9 @@ class Trainer:
             window=window,
             noise=noise,
         )
+        if self.num_shards == 1:
+            return state
+        return device_layout(state, self.num_shards)
 
     def exploration_sigma(self, iteration: jax.Array) -> jax.Array:
         """Noise std of every env slot [num_envs] at `iteration`, in units of the action bounds."""
@@ -151,6 +180,29 @@ class Trainer:
         scales = exploration_scales(self.config.train.num_envs, agent.noise_sigma_min,
                                     agent.noise_sigma_max)
         return scales * noise_multiplier(self.progress(iteration), agent.noise_final_fraction)
+
+    def local_exploration_sigma(self, iteration: jax.Array) -> jax.Array:
+        """This device's slice [local_num_envs] of `exploration_sigma` (all of it on one
+        device; inside `shard_map` the slots of device d are d * E/D ... (d + 1) * E/D - 1)."""
+        return self.local_slice(self.exploration_sigma(iteration))
+
+    def local_slice(self, per_env: jax.Array) -> jax.Array:
+        """This device's env slots [local_num_envs, ...] of a per-env array [num_envs, ...].
+
+        The identity on one device; inside `shard_map` device d takes slots
+        d * E/D ... (d + 1) * E/D - 1.
+        """
+        if self.num_shards == 1:
+            return per_env
+        first = jax.lax.axis_index(DATA_AXIS) * self.local_num_envs
+        return jax.lax.dynamic_slice_in_dim(per_env, first, self.local_num_envs)
+
+    def device_key(self, key: jax.Array) -> jax.Array:
+        """`key` made this device's own (folded with its index) inside `shard_map`, for
+        the draws that must differ between devices: replay samples, staging, TD3 noise."""
+        if self.num_shards == 1:
+            return key
+        return jax.random.fold_in(key, jax.lax.axis_index(DATA_AXIS))
 
     def progress(self, iteration: jax.Array) -> jax.Array:
         """Fraction of the run's env steps collected before `iteration`, in [0, 1]."""
@@ -169,12 +221,12 @@ class Trainer:
         With `critic_neighbour_actions` each transition also carries its
         neighbours' actions and next observations (`with_neighbour_context`).
         """
-        num_envs = self.config.train.num_envs
+        all_envs = self.config.train.num_envs
         steps_per_iteration = self.config.train.steps_per_iteration
         gamma = self.agent.config.gamma
         n_step = self.agent.config.n_step
         step = jax.vmap(self.env.step, (0, 0, 0, None))
-        sigma = self.exploration_sigma(iteration)
+        sigma = self.local_exploration_sigma(iteration)
         correlation = self.agent.config.noise_correlation
 
         def one_cycle(carry, inputs):
@@ -182,10 +234,13 @@ class Trainer:
             cycle_key, cycle = inputs
             noise_key, step_key = jax.random.split(cycle_key)
             greedy = self.agent.act(state.agent.actor_params, obs)
-            noise = correlated_noise(noise_key, noise, correlation)
+            innovation = jax.random.normal(noise_key, (all_envs,) + noise.shape[1:],
+                                           noise.dtype)
+            noise = ar1_step(noise, self.local_slice(innovation), correlation)
             action = perturb_action(greedy, noise, sigma[:, None], self.agent.action_scale)
             next_obs, env_state, reward, terminated, truncated, info = step(
-                jax.random.split(step_key, num_envs), env_state, action, self.env_params)
+                self.local_slice(jax.random.split(step_key, all_envs)), env_state, action,
+                self.env_params)
             done = terminated | truncated
             new_step = Step(obs=obs, action=action, reward=reward,
                             next_obs=info["final_observation"],
@@ -239,8 +294,7 @@ class Trainer:
         if not config.staging:
             return self.replay.add(replay_state, flat)
         priorities = jnp.abs(self.agent.td_errors(agent_state, flat)) + config.priority_eps
-        kept = select_by_priority(key, priorities, self.config.transitions_added_per_iteration,
-                                  config.alpha)
+        kept = select_by_priority(key, priorities, self.replay.add_batch_size, config.alpha)
         return self.replay.add(replay_state, jax.tree.map(lambda x: x[kept], flat),
                                priorities[kept])
 
@@ -293,7 +347,8 @@ class Trainer:
         key, collect_key, store_key, learn_key = jax.random.split(state.key, 4)
         state, transitions, (episodes, returns, lengths, outcomes, sigma) = self.collect(
             state, collect_key, index)
-        replay_state = self.store(state.agent, state.replay, transitions, store_key)
+        replay_state = self.store(state.agent, state.replay, transitions,
+                                  self.device_key(store_key))
         num_updates = self.config.updates_per_iteration
         zero = jnp.zeros((), jnp.float32)
         since_warmup = index - self.config.warmup_iterations
@@ -302,7 +357,8 @@ class Trainer:
         def learn(operands):
             agent_state, replay_state = operands
             agent_state, replay_state, metrics = self.learn(
-                agent_state, replay_state, learn_key, self.beta(index), self.first_update(index))
+                agent_state, replay_state, self.device_key(learn_key), self.beta(index),
+                self.first_update(index))
             return agent_state, replay_state, metrics, jnp.int32(num_updates)
 
         def skip(operands):
@@ -382,10 +438,12 @@ def _per_uav(flags: jax.Array, shape: tuple[int, ...]) -> jax.Array:
 
 
 def make_replay(config: Config) -> Replay:
-    """The replay buffer of `config.replay`."""
-    replay = config.replay
-    sizes = dict(capacity=replay.capacity, add_batch_size=config.transitions_added_per_iteration,
-                 sample_batch_size=replay.batch_size)
+    """The replay buffer of `config.replay`: one device's share of it (capacity, the
+    transitions added per iteration and the batch, each / `train.num_devices`)."""
+    replay, devices = config.replay, config.train.num_devices
+    sizes = dict(capacity=replay.capacity // devices,
+                 add_batch_size=config.transitions_added_per_iteration // devices,
+                 sample_batch_size=replay.batch_size // devices)
     if replay.kind == "uniform":
         return make_uniform_replay(**sizes)
     return make_prioritised_replay(**sizes, alpha=replay.alpha, mu=replay.mu, b=replay.b)
@@ -400,20 +458,77 @@ def make_trainer(config: Config) -> Trainer:
         env=UAVDefenseEnv(),
         env_params=env_params,
         agent=make_ddpg(config.agent, action_scale, config.num_updates,
-                        env_params.num_neighbours),
+                        env_params.num_neighbours,
+                        gradient_axis=DATA_AXIS if config.train.num_devices > 1 else None),
         replay=make_replay(config),
     )
+
+
+def all_devices_metrics(metrics: IterationMetrics) -> IterationMetrics:
+    """Inside `shard_map`: one device's metrics -> the whole run's (the same on every device).
+
+    Episode counts and sums add up over the devices; the losses, Q and the noise
+    scale are means over equal shares, so their mean over the devices is the
+    global one; the update and env-step counts are already global.
+    """
+    def total(x):
+        return jax.lax.psum(x, DATA_AXIS)
+
+    def mean(x):
+        return jax.lax.pmean(x, DATA_AXIS)
+
+    return metrics._replace(
+        episodes=total(metrics.episodes), return_sum=total(metrics.return_sum),
+        length_sum=total(metrics.length_sum), outcomes=total(metrics.outcomes),
+        critic_loss_sum=mean(metrics.critic_loss_sum),
+        actor_loss_sum=mean(metrics.actor_loss_sum), q_sum=mean(metrics.q_sum),
+        noise_sigma=mean(metrics.noise_sigma))
+
+
+def iterations_program(build_trainer: Callable[[Any], Trainer], num_devices: int,
+                       batched: bool):
+    """`run(values, state, num_iterations, first_iteration) -> (state, stacked metrics)`.
+
+    Traceable (jit it with `num_iterations` static). `build_trainer(values)`
+    makes the trainer inside the trace, from the (possibly traced) `values`.
+    With `batched`, `values` and `state` carry a leading member axis (vmapped).
+    With `num_devices` D > 1 the state is in the device layout and the run is
+    one `shard_map` over the first D devices (`uavdef_jax.training.sharding`).
+    """
+    def run(values, state, num_iterations: int, first_iteration):
+        def on_device(values, state, first_iteration):
+            trainer = build_trainer(values)
+            if num_devices > 1:
+                state = local_view(state)
+            state, metrics = trainer.run_iterations(state, num_iterations, first_iteration)
+            if num_devices > 1:
+                state, metrics = device_view(state), all_devices_metrics(metrics)
+            return state, metrics
+
+        if batched:
+            on_device = jax.vmap(on_device, (0, 0, None))
+        if num_devices > 1:
+            specs = state_specs(state, batched)
+            on_device = jax.shard_map(on_device, mesh=device_mesh(num_devices),
+                                      in_specs=(P(), specs, P()), out_specs=(specs, P()),
+                                      check_vma=False)
+        return on_device(values, state, first_iteration)
+
+    return run
 
 
 def make_train(config: Config) -> Callable[[jax.Array], tuple[TrainState, IterationMetrics]]:
     """`train(key) -> (final TrainState, IterationMetrics stacked [num_iterations])`.
 
     Pure and compiled as one program: `jax.jit(make_train(config))(key)`, or
-    `jax.jit(jax.vmap(make_train(config)))(keys)` for several seeds at once.
+    `jax.jit(jax.vmap(make_train(config)))(keys)` for several seeds at once
+    (one device). With `train.num_devices` > 1 the state comes back in the
+    device layout (`uavdef_jax.training.sharding`).
     """
     trainer = make_trainer(config)
+    run = iterations_program(lambda _: trainer, config.train.num_devices, batched=False)
 
     def train(key: jax.Array):
-        return trainer.run_iterations(trainer.init(key), config.num_iterations)
+        return run((), trainer.init(key), config.num_iterations, 0)
 
     return train

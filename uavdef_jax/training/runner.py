@@ -18,13 +18,15 @@ from typing import Any
 
 import jax
 import numpy as np
+from jax.experimental import multihost_utils
 from tqdm import tqdm
 
 from uavdef_jax.config import Config, config_to_dict, load_config, save_config
 from uavdef_jax.env.reward import ENEMY_DESTROYED
 from uavdef_jax.training import checkpoint as ckpt
 from uavdef_jax.training.metrics import MetricsLog, chunk_row, parameter_stats
-from uavdef_jax.training.program import Trainer, TrainState, make_trainer
+from uavdef_jax.training.program import Trainer, TrainState, iterations_program, make_trainer
+from uavdef_jax.training.sharding import device_mesh, state_shardings
 from uavdef_jax.training.traced import stacked_values, static_key, swept_fields, with_values
 
 CONFIG_FILE = "config.yaml"
@@ -109,9 +111,28 @@ def _unstack(tree: Any, index: int) -> Any:
     return jax.tree.map(lambda leaf: leaf[index], tree)
 
 
+def initial_state(trainer: Trainer, seed: int) -> TrainState:
+    """`trainer.init` of `seed`, computed on (and sharded over) the run's devices."""
+    key = jax.random.key(seed)
+    if trainer.num_shards == 1:
+        return jax.jit(trainer.init)(key)
+    shardings = state_shardings(jax.eval_shape(trainer.init, key),
+                                device_mesh(trainer.num_shards), batched=False)
+    return jax.jit(trainer.init, out_shardings=shardings)(key)
+
+
+def _stack_members(trainer: Trainer, states: Sequence[TrainState]) -> TrainState:
+    """The members' states stacked on a leading member axis (kept sharded over devices)."""
+    if trainer.num_shards == 1:
+        return _stack(states)
+    shardings = state_shardings(jax.eval_shape(_stack, states),
+                                device_mesh(trainer.num_shards), batched=True)
+    return jax.jit(_stack, out_shardings=shardings)(states)
+
+
 def _start_member(trainer: Trainer, member: Member, resume: bool) -> tuple[TrainState, dict]:
     """(state, meta) of one member: fresh, or restored from its latest checkpoint."""
-    state = jax.jit(trainer.init)(jax.random.key(member.config.train.seed))
+    state = initial_state(trainer, member.config.train.seed)
     if not resume:
         return state, {"chunks": 0, "wall_time_s": 0.0, "best_greedy_success": -1.0}
     path = ckpt.latest_checkpoint(member.run_dir)
@@ -134,7 +155,7 @@ def _start_states(trainer: Trainer, members: list[Member], resume: bool,
             f"({[str(m.run_dir) for m in members]} -> {[meta['chunks'] for _, meta in started]})"
             f"; resume each seed alone with train.py --run-dir")
     done = chunks.pop()
-    if resume:
+    if resume and is_writer():
         for log in logs:
             log.truncate(done)
     return ([state for state, _ in started], done, float(started[0][1]["wall_time_s"]),
@@ -161,21 +182,20 @@ def greedy_eval_key(seed: int) -> jax.Array:
     return jax.random.fold_in(jax.random.key(seed), GREEDY_EVAL_STREAM)
 
 
-def _chunk_runner(config: Config, swept: tuple[str, ...], batched: bool):
+def chunk_runner(config: Config, swept: tuple[str, ...], batched: bool):
     """`run(values, state, num_iterations, first_iteration) -> (state, metrics)`, jitted,
     state donated.
 
     `values` are the members' values of the `swept` fields (traced; () when only
     seeds differ), from which each member's trainer is built inside the program.
     With `batched` the state and values carry a leading member axis; the
-    iteration index is shared by all members (unbatched).
+    iteration index is shared by all members (unbatched). With
+    `train.num_devices` > 1 the state is in the device layout, sharded.
     """
-    def run(values, state, num_iterations, first_iteration):
-        trainer = make_trainer(with_values(config, swept, values))
-        return trainer.run_iterations(state, num_iterations, first_iteration)
+    def build_trainer(values):
+        return make_trainer(with_values(config, swept, values))
 
-    if batched:
-        run = jax.vmap(run, (0, 0, None, None))
+    run = iterations_program(build_trainer, config.train.num_devices, batched)
     return jax.jit(run, static_argnums=2, donate_argnums=1)
 
 
@@ -194,7 +214,22 @@ def _greedy_rates(greedy_success, trainer: Trainer, state: TrainState, key: jax.
     return np.atleast_1d(np.asarray(greedy_success(policy_params(state.agent), key)))
 
 
+def is_writer() -> bool:
+    """Whether this process writes the run's files: the only one, or the first of a
+    `jax.distributed` run (every process takes part in the checkpoints, orbax
+    coordinating them)."""
+    return jax.process_index() == 0
+
+
+def _barrier(name: str) -> None:
+    """Wait for every process of a `jax.distributed` run (nothing to wait for alone)."""
+    if jax.process_count() > 1:
+        multihost_utils.sync_global_devices(name)
+
+
 def _log_row(log: MetricsLog, writer: Any, row: dict[str, Any]) -> None:
+    if not is_writer():
+        return
     log.append(row)
     if writer is not None:
         for name, value in row.items():
@@ -248,15 +283,17 @@ def run_members(members: Sequence[Member], resume: bool = False, progress: bool 
         values = tuple(v[0] for v in values)
     for member in members:
         _prepare_run_dir(member.run_dir, member.config, resume)
-    if not resume:
+    _barrier("run dirs checked")
+    if not resume and is_writer():
         for member in members:
             member.run_dir.mkdir(parents=True, exist_ok=True)
             save_config(member.config, member.run_dir / CONFIG_FILE)
     trainer = make_trainer(config)
     logs = [MetricsLog(member.run_dir / METRICS_FILE) for member in members]
     states, chunks_done, wall_time, best = _start_states(trainer, members, resume, logs)
-    state = _stack(states) if batched else states[0]
-    run_chunk = _chunk_runner(config, swept, batched)
+    _barrier("run started")
+    state = _stack_members(trainer, states) if batched else states[0]
+    run_chunk = chunk_runner(config, swept, batched)
     keys = [greedy_eval_key(member.config.train.seed) for member in members]
     greedy_key = _stack(keys) if batched else keys[0]
     greedy_success = (compile_greedy_eval(trainer, batched)
@@ -265,9 +302,11 @@ def run_members(members: Sequence[Member], resume: bool = False, progress: bool 
     per_iteration = config.train.num_envs * config.train.steps_per_iteration
     iterations = sum(sizes[:chunks_done])
     episodes = [sum(int(float(r["episodes_in_chunk"])) for r in log.rows()) for log in logs]
-    writers = [_tensorboard_writer(member.run_dir) for member in members]
+    writers = [_tensorboard_writer(member.run_dir) if is_writer() else None
+               for member in members]
     bar = tqdm(total=config.num_iterations * per_iteration, initial=iterations * per_iteration,
-               unit="env-step", unit_scale=True, disable=not progress, dynamic_ncols=True)
+               unit="env-step", unit_scale=True, disable=not progress or not is_writer(),
+               dynamic_ncols=True)
     rows: list[dict[str, Any]] = []
     try:
         for chunk in range(chunks_done + 1, len(sizes) + 1):

@@ -1,0 +1,195 @@
+"""Data-parallel training over devices (`train.num_devices`) and over processes.
+
+The test session runs with two XLA CPU devices (conftest.py).
+"""
+
+from __future__ import annotations
+
+import copy
+import csv
+import os
+import shutil
+import socket
+import subprocess
+import sys
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from jax.sharding import PartitionSpec as P
+
+import train
+from uavdef_jax.agents import Transition, make_ddpg
+from uavdef_jax.config import AgentConfig, ConfigError, config_from_dict
+from uavdef_jax.training.metrics import TIMING_COLUMNS
+from uavdef_jax.training.program import make_train
+from uavdef_jax.training.sharding import DATA_AXIS, device_mesh
+
+ROOT = Path(__file__).resolve().parents[1]
+SCALE = (2.0, 1.0)
+TINY = {
+    "agent": {"actor_hidden": [32, 32], "critic_hidden": [32, 32], "n_step": 3,
+              "noise_correlation": 0.9, "noise_sigma_min": 0.1},
+    "replay": {"capacity": 4096, "batch_size": 32},
+    "train": {"num_envs": 8, "total_env_steps": 8 * 60, "warmup_env_steps": 8 * 10,
+              "steps_per_iteration": 2},
+}
+TINY_CLI = [
+    "--config", str(ROOT / "configs" / "paper.yaml"), "--num-envs", "8", "--no-progress",
+    "--set", "agent.actor_hidden=[32, 32]", "--set", "agent.critic_hidden=[32, 32]",
+    "--set", "replay.capacity=8192", "--set", "replay.batch_size=32",
+    "--set", "train.warmup_env_steps=160", "--total-env-steps", "800",
+    "--set", "train.num_chunks=4", "--set", "train.checkpoint_every_chunks=2",
+    "--devices", "2",
+]
+
+
+def _config(num_devices, **train_overrides):
+    raw = copy.deepcopy(TINY)
+    raw["train"].update(num_devices=num_devices, **train_overrides)
+    return config_from_dict(raw)
+
+
+def _batch(key, size, obs_dim=34):
+    keys = jax.random.split(key, 4)
+    return Transition(obs=jax.random.normal(keys[0], (size, obs_dim)),
+                      action=jax.random.uniform(keys[1], (size, 2), minval=-1.0, maxval=1.0),
+                      reward=jax.random.normal(keys[2], (size,)),
+                      next_obs=jax.random.normal(keys[3], (size, obs_dim)),
+                      discount=jnp.full((size,), 0.99))
+
+
+def test_a_data_parallel_update_equals_the_update_on_the_whole_batch():
+    """Two devices with half the batch each and averaged gradients take the same step as
+    one device with the whole batch (importance weights included)."""
+    config = AgentConfig(actor_hidden=(16,), critic_hidden=(16,), twin_critics=True,
+                         max_grad_norm=1.0)
+    one = make_ddpg(config, SCALE)
+    split = make_ddpg(config, SCALE, gradient_axis=DATA_AXIS)
+    state = one.init(jax.random.key(0), 34)
+    batch, weights = _batch(jax.random.key(1), 64), jax.random.uniform(jax.random.key(2), (64,))
+
+    def update_on_device(state, batch, weights):
+        new_state, td, _ = split.update(state, batch, weights)
+        return new_state, td
+
+    sharded = jax.jit(jax.shard_map(update_on_device, mesh=device_mesh(2),
+                                    in_specs=(P(), P(DATA_AXIS), P(DATA_AXIS)),
+                                    out_specs=(P(), P(DATA_AXIS)), check_vma=False))
+    expected_state, expected_td, _ = jax.jit(one.update)(state, batch, weights)
+    got_state, got_td = sharded(state, batch, weights)
+    np.testing.assert_allclose(got_td, expected_td, rtol=1e-5, atol=1e-6)
+    for want, got in zip(jax.tree.leaves(expected_state), jax.tree.leaves(got_state),
+                         strict=True):
+        np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-6)
+
+
+def test_collection_does_not_depend_on_the_device_count():
+    """Without learning, one and two devices play the same episodes with the same noise."""
+    states, metrics = {}, {}
+    for devices in (1, 2):
+        states[devices], metrics[devices] = jax.jit(make_train(
+            _config(devices, replay_ratio=0.0)))(jax.random.key(3))
+    for name in ("episodes", "outcomes", "length_sum", "env_steps"):
+        np.testing.assert_array_equal(getattr(metrics[2], name), getattr(metrics[1], name))
+    np.testing.assert_allclose(metrics[2].return_sum, metrics[1].return_sum, rtol=1e-5)
+    np.testing.assert_allclose(metrics[2].noise_sigma, metrics[1].noise_sigma, rtol=1e-6)
+    two, one = states[2], states[1]
+    assert two.obs.shape == (2, 4) + one.obs.shape[1:]
+    np.testing.assert_allclose(two.obs.reshape(one.obs.shape), one.obs, rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(two.noise.reshape(one.noise.shape), one.noise, atol=1e-6)
+    assert int(two.replay.size.sum()) == int(one.replay.size)
+
+
+@pytest.mark.parametrize("train_overrides, named", [
+    ({"num_envs": 6, "total_env_steps": 6 * 60}, "train.num_envs=6"),
+    ({"num_devices": 3}, "train.num_envs=8"),
+])
+def test_shares_that_are_not_whole_are_refused(train_overrides, named):
+    raw = copy.deepcopy(TINY)
+    raw["train"].update({"num_devices": 4, **train_overrides})
+    with pytest.raises(ConfigError, match=rf"train.num_devices=\d is invalid: {named}"):
+        config_from_dict(raw)
+
+
+def test_more_devices_than_jax_sees_is_a_clear_error(tmp_path, capsys):
+    assert train.main(TINY_CLI + ["--run-dir", str(tmp_path / "run"), "--devices", "4"]) == 2
+    assert f"train.num_devices=4 is invalid: JAX sees {len(jax.devices())}" in \
+        capsys.readouterr().err
+    assert not (tmp_path / "run" / "checkpoints").exists()
+
+
+def _rows(run_dir):
+    with (run_dir / "metrics.csv").open(newline="") as file:
+        return [{k: v for k, v in row.items() if k not in TIMING_COLUMNS}
+                for row in csv.DictReader(file)]
+
+
+@pytest.fixture(scope="module")
+def two_device_seeds(tmp_path_factory):
+    """Two seeds of a tiny run vmapped on this process's two devices, to completion."""
+    run_dir = tmp_path_factory.mktemp("sharded") / "whole"
+    assert train.main(TINY_CLI + ["--run-dir", str(run_dir), "--seeds", "0", "1"]) == 0
+    return run_dir
+
+
+def test_two_devices_with_seeds_train_and_resume_exactly(two_device_seeds, tmp_path):
+    """Seeds vmapped inside the sharded program; resuming gives the uninterrupted metrics."""
+    whole = {seed: _rows(two_device_seeds / f"seed_{seed}") for seed in (0, 1)}
+    assert whole[0] != whole[1]
+    assert int(whole[0][-1]["updates"]) > 0
+    split = tmp_path / "split"
+    shutil.copytree(two_device_seeds, split)
+    for seed in (0, 1):  # as if killed after chunk 2's checkpoint
+        shutil.rmtree(split / f"seed_{seed}" / "checkpoints" / "4")
+    assert train.main(TINY_CLI + ["--run-dir", str(split), "--resume", "--seeds", "0", "1"]) == 0
+    assert {seed: _rows(split / f"seed_{seed}") for seed in (0, 1)} == whole
+
+
+def _free_port() -> int:
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return sock.getsockname()[1]
+
+
+def _train_in_two_processes(run_dir: Path, extra: list[str]) -> None:
+    """train.py --distributed as two local processes (one CPU device each, gloo collectives)."""
+    port = _free_port()
+    processes = []
+    for process_id in (0, 1):
+        environment = {**os.environ, "JAX_COORDINATOR_ADDRESS": f"127.0.0.1:{port}",
+                       "JAX_NUM_PROCESSES": "2", "JAX_PROCESS_ID": str(process_id),
+                       "JAX_NUM_CPU_DEVICES": "1", "JAX_PLATFORMS": "cpu"}
+        environment.pop("XLA_FLAGS", None)
+        processes.append(subprocess.Popen(
+            [sys.executable, str(ROOT / "train.py"), *TINY_CLI, "--distributed",
+             "--run-dir", str(run_dir), *extra],
+            env=environment, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True))
+    outputs = [process.communicate(timeout=600)[0] for process in processes]
+    for process, output in zip(processes, outputs, strict=True):
+        assert process.returncode == 0, output
+
+
+@pytest.mark.slow
+def test_two_processes_train_checkpoint_resume_and_match_one_process(two_device_seeds,
+                                                                     tmp_path):
+    """Two processes of one device each give the metrics of seed 0 on one process's two
+    devices, and resume exactly."""
+    one_process = _rows(two_device_seeds / "seed_0")
+    run_dir = tmp_path / "distributed"
+    _train_in_two_processes(run_dir, [])
+    assert sorted(p.name for p in (run_dir / "checkpoints").iterdir()) == ["2", "4"]
+    assert _rows(run_dir) == one_process
+    shutil.rmtree(run_dir / "checkpoints" / "4")  # as if killed after chunk 2's checkpoint
+    _train_in_two_processes(run_dir, ["--resume"])
+    assert _rows(run_dir) == one_process
+
+
+def test_distributed_needs_the_whole_launch_environment(tmp_path, monkeypatch, capsys):
+    monkeypatch.setenv("JAX_COORDINATOR_ADDRESS", "127.0.0.1:1")
+    monkeypatch.delenv("JAX_NUM_PROCESSES", raising=False)
+    monkeypatch.delenv("JAX_PROCESS_ID", raising=False)
+    assert train.main(TINY_CLI + ["--run-dir", str(tmp_path / "run"), "--distributed"]) == 2
+    assert "['JAX_NUM_PROCESSES', 'JAX_PROCESS_ID'] are not" in capsys.readouterr().err
