@@ -46,6 +46,7 @@ from uavdef_jax.reference import NumpyReferenceEnv, sample_reset_draws, sample_s
 DEFAULTS = {"num_envs": [1, 64, 1024, 4096, 16384], "num_uavs": [5, 30], "steps": 100,
             "repeats": 5}
 QUICK = {"num_envs": [4], "num_uavs": [5], "steps": 5, "repeats": 1}
+IMPLS = ("ours", "ours_sharded", "numpy", "simple_tag")
 # NumPy: skip a size whose one timed call would take longer than this, and cut the repeats
 # to what fits in it.
 NUMPY_BUDGET_S = 20.0
@@ -80,6 +81,9 @@ def parse_args(argv: list[str]) -> argparse.Namespace:
                         help=f"scan length of one timed call (default {DEFAULTS['steps']})")
     parser.add_argument("--repeats", type=_positive_int,
                         help=f"timed calls per size (default {DEFAULTS['repeats']})")
+    parser.add_argument("--impls", nargs="+", choices=IMPLS, default=list(IMPLS),
+                        help="implementations to measure (default all; ours is always "
+                             "measured, the others are compared with it)")
     parser.add_argument("--quick", action="store_true",
                         help=f"smoke-test sizes {QUICK} (explicit options still win)")
     parser.add_argument("--out", type=Path, default=Path("benchmarks/results/env.json"))
@@ -275,7 +279,8 @@ def bench_simple_tag(num_envs: int, steps: int, repeats: int) -> Row:
 
 
 def run_all(args: argparse.Namespace) -> list[Row]:
-    """Every measurement: simple_tag once per num_envs, ours and NumPy per (num_envs, num_uavs)."""
+    """Every measurement of `args.impls`: simple_tag once per num_envs, the others per
+    (num_envs, num_uavs)."""
     rows: list[Row] = []
 
     def record(row: Row) -> None:
@@ -283,12 +288,14 @@ def run_all(args: argparse.Namespace) -> list[Row]:
         print(describe(row), flush=True)
 
     for num_envs in args.num_envs:
-        record(bench_simple_tag(num_envs, args.steps, args.repeats))
+        if "simple_tag" in args.impls:
+            record(bench_simple_tag(num_envs, args.steps, args.repeats))
         for num_uavs in args.num_uavs:
             record(bench_ours(num_envs, num_uavs, args.steps, args.repeats))
-            if num_envs >= SHARDED_MIN_ENVS:
+            if "ours_sharded" in args.impls and num_envs >= SHARDED_MIN_ENVS:
                 record(bench_ours_sharded(num_envs, num_uavs, args.steps, args.repeats))
-            record(bench_numpy(num_envs, num_uavs, args.steps, args.repeats))
+            if "numpy" in args.impls:
+                record(bench_numpy(num_envs, num_uavs, args.steps, args.repeats))
     return rows
 
 
@@ -306,7 +313,7 @@ def describe(row: Row) -> str:
 
 
 def machine_info() -> dict[str, Any]:
-    """CPU, core count, Python/JAX versions, JAX backend and devices, UTC date."""
+    """CPU, core count, Python/JAX versions, JAX backend, devices and their kind, UTC date."""
     cpu = platform.processor() or platform.machine()
     cpuinfo = Path("/proc/cpuinfo")
     if cpuinfo.exists():
@@ -317,6 +324,7 @@ def machine_info() -> dict[str, Any]:
             "python": platform.python_version(), "numpy": np.__version__,
             "jax": jax.__version__, "backend": jax.default_backend(),
             "devices": [str(device) for device in jax.devices()],
+            "device_kind": jax.devices()[0].device_kind,
             "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")}
 
 
@@ -373,9 +381,7 @@ def markdown_section(report: dict[str, Any]) -> str:
         MARKER_START,
         "## Environment throughput",
         "",
-        f"Machine: {machine['cpu']}, {machine['cores']} cores, JAX {machine['jax']} "
-        f"({machine['backend']}), {machine['date']}.",
-        f"Command: `{config['command']}`",
+        machine_line(machine, config["command"]),
         "",
         "Agent-steps per second (env-steps/s x agents), best of the timed calls. Each call is one",
         f"jitted, vmapped {config['steps']}-step `lax.scan` rollout with random actions drawn "
@@ -417,9 +423,13 @@ def update_markdown(path: Path, section: str,
 
 
 def machine_line(machine: dict, command: str) -> str:
-    """The Markdown line naming the machine, JAX and the command of a benchmark section."""
-    return (f"Machine: {machine['cpu']}, {machine['cores']} cores, JAX {machine['jax']} "
-            f"({machine['backend']}), {machine['date']}. Command: `{command}`.")
+    """The Markdown line naming the machine (its accelerator too), JAX and the command."""
+    accelerator = ""
+    if machine["backend"] != "cpu":
+        accelerator = f", {len(machine['devices'])} x {machine.get('device_kind', '?')}"
+    return (f"Machine: {machine['cpu']}, {machine['cores']} cores{accelerator}, JAX "
+            f"{machine['jax']} ({machine['backend']}), {machine['date']}. "
+            f"Command: `{command}`.")
 
 
 def write_report(report: dict, out: Path, markdown: Path, section: str,

@@ -38,13 +38,13 @@ from typing import Any
 import jax
 import numpy as np
 
-from benchmarks.env import _positive_int, _rate, machine_info, write_report
+from benchmarks.env import _positive_int, _rate, machine_info, machine_line, write_report
 from uavdef_jax.config import Config, load_config
 from uavdef_jax.training.program import Trainer, TrainState, make_trainer
 
 DEFAULT_CONFIG = Path("configs/default.yaml")
 FALLBACK_CONFIG = Path("configs/paper.yaml")
-DEFAULTS = {"num_envs": [64, 1024, 4096], "iterations": 100, "repeats": 10}
+DEFAULTS = {"num_envs": [64, 1024, 4096], "iterations": 20, "repeats": 5}
 PIECE_REPEATS = 3  # chained runs of each piece alone (best of)
 MARKERS = ("<!-- train-benchmark:start -->", "<!-- train-benchmark:end -->")
 
@@ -297,9 +297,8 @@ def markdown_section(report: dict[str, Any]) -> str:
         MARKERS[0],
         "## Training throughput",
         "",
-        f"Machine: {machine['cpu']}, {machine['cores']} cores, JAX {machine['jax']} "
-        f"({machine['backend']}), {machine['date']}.",
-        f"Command: `{config['command']}` (config `{config['config']}`).",
+        machine_line(machine, config["command"]),
+        f"Config: `{config['config']}`.",
         "",
         f"One timed call = {config['iterations']} training iterations (`collect`, `store`, "
         "`learn`), every one of them doing its gradient updates; best of",
