@@ -48,9 +48,9 @@ from uavdef_jax.training.program import make_trainer
 REPO = Path(__file__).resolve().parents[1]
 DEFAULT_CONFIG = REPO / "configs" / "default.yaml"
 MARKERS = ("<!-- scaling-benchmark:start -->", "<!-- scaling-benchmark:end -->")
-DEFAULTS = {"num_uavs": [1, 2, 5, 10, 20, 40, 64], "env_num_envs": 1024, "env_steps": 50,
+DEFAULTS = {"num_uavs": [1, 4, 16, 64], "env_num_envs": 1024, "env_steps": 50,
             "env_repeats": 3, "compile_num_envs": 4096, "rss_num_envs": 1024,
-            "capacities": [2**14, 2**16, 2**18, 2**20, 2**22]}
+            "capacities": [2**14, 2**17, 2**20, 2**22]}
 QUICK = {"num_uavs": [1, 2], "env_num_envs": 4, "env_steps": 3, "env_repeats": 1,
          "compile_num_envs": 4, "rss_num_envs": 4, "capacities": [1024, 4096]}
 MIB = 2**20
