@@ -61,13 +61,19 @@ results: $(STAMP)
 	$(PY) -m uavdef_jax.experiments.figures --sweep runs/default-seeds --policy pretrained/default-5uav \
 		--out docs/figures
 
+# Every benchmark (sized to take under ~40 minutes on a 2-core CPU), rewriting its section of
+# BENCHMARKS.md and its JSON in benchmarks/results; the figures last, from those JSONs.
+# On a GPU machine: bash benchmarks/gpu.sh (10 minutes, into benchmarks/results/gpu).
 bench: $(BENCH_STAMP)
 	$(PY) -m benchmarks.env
 	$(PY) -m benchmarks.env_breakdown
 	$(PY) -m benchmarks.replay
 	$(PY) -m benchmarks.train
+	$(PY) -m benchmarks.flops
+	$(PY) -m benchmarks.scaling
 	$(PY) -m benchmarks.seeds
 	$(PY) -m benchmarks.sweep
+	$(PY) -m benchmarks.figures
 
 clean:
 	rm -rf $(VENV) .pytest_cache .ruff_cache .hypothesis

@@ -157,3 +157,126 @@ def test_sweep_benchmark_times_one_program_against_runs_one_by_one(tmp_path):
         assert row["one_program"]["run_s"] > 0 and row["one_by_one"]["run_s"] > 0
         assert row["speedup_with_compile"] > 0
     assert "## Sweeps in one program" in markdown.read_text()
+
+
+# Small networks and buffer: the FLOP and scaling smoke runs compile in seconds.
+TINY = ["agent.actor_hidden=[16]", "agent.critic_hidden=[16]", "replay.batch_size=16",
+        "replay.capacity=1024"]
+
+
+def test_flops_benchmark_counts_by_hand_and_with_xla(tmp_path):
+    from benchmarks import flops
+
+    markdown = tmp_path / "BENCHMARKS.md"
+    markdown.write_text("# Benchmarks\n\nKept.\n")
+    out = tmp_path / "flops.json"
+    # One kind of update (the actor steps and the targets refresh on every one): one compile.
+    assert flops.main(["--quick", "--devices", "1", "2", "--set", *TINY,
+                       "agent.policy_delay=1", "agent.target_update_period=1",
+                       "--out", str(out), "--markdown", str(markdown)]) == 0
+    report = json.loads(out.read_text())
+    [row] = report["rows"]  # no train.num_devices in this checkout: one device only
+    assert row["devices"] == 1 and "one device measured only" in report["notes"][0]
+    # By hand: actor 73 -> 16 -> 2 (body-frame features), twin critics 75 -> 16 -> 1.
+    actor, critics, critics_first = 2 * (73 * 16 + 16 * 2), 2 * 2 * (75 * 16 + 16), 4 * 75 * 16
+    per_row = row["hand_flops_per_row"]
+    assert per_row["act"] == actor
+    assert per_row["critic_step"] == actor + 3 * critics + critics - critics_first
+    assert per_row["actor_step"] == 3 * actor - 2 * 73 * 16 + 2 * critics
+    hand = row["hand_flops_per_iteration"]
+    updates = row["updates_per_iteration"]
+    assert updates == 4  # 16 envs x 5 UAVs x replay ratio 0.8 / batch 16
+    assert hand["act"] == 16 * 5 * actor
+    assert hand["critic_steps"] == updates * 16 * per_row["critic_step"]
+    assert hand["actor_steps"] == updates * 16 * per_row["actor_step"]
+    assert hand["total"] == hand["act"] + hand["critic_steps"] + hand["actor_steps"]
+    # XLA counts every op (the env's physics too), the loop bodies once: the iteration as
+    # compiled holds one of its four updates.
+    assert row["xla_flops_per_iteration"] > hand["total"]
+    assert 0 < row["xla_iteration_as_compiled_fraction"] < 1
+    assert row["s_per_iteration_best"] > 0 and row["matmul_flops_per_s"]["square"] > 0
+    assert row["utilisation"]["hand_vs_representative"] == pytest.approx(
+        hand["total"] / row["s_per_iteration_best"] / row["matmul_flops_per_s"]["representative"])
+    text = markdown.read_text()
+    assert text.startswith("# Benchmarks\n\nKept.\n") and "## FLOP utilisation" in text
+
+
+def test_flops_update_kinds_follow_the_policy_delay_and_target_period():
+    from benchmarks import flops
+    from uavdef_jax.config import load_config
+
+    config = load_config("configs/default.yaml")  # 64 updates per iteration, delay 2, period 10
+    assert sum(flops.iteration_updates(config, config.warmup_iterations - 1).values()) == 0
+    kinds = flops.iteration_updates(config, config.warmup_iterations)  # updates 0..63
+    # the actor steps on even indices, the targets refresh after 9, 19, ..., 59 (all odd)
+    assert kinds == {(True, False): 32, (False, False): 26, (False, True): 6}
+    for kind in kinds:
+        index = flops.representative_index(kind, config)
+        assert (index % 2 == 0, (index + 1) % 10 == 0) == kind
+
+
+def test_scaling_benchmark_measures_every_part(tmp_path):
+    from benchmarks import scaling
+
+    markdown = tmp_path / "BENCHMARKS.md"
+    markdown.write_text("# Benchmarks\n")
+    out = tmp_path / "scaling.json"
+    assert scaling.main(["--quick", "--num-uavs", "2", "--capacities", "1024", "--set", *TINY,
+                         "--out", str(out), "--markdown", str(markdown)]) == 0
+    rows = json.loads(out.read_text())["rows"]
+    assert [r["num_uavs"] for r in rows["env"]] == [r["num_uavs"] for r in rows["compile"]] == [2]
+    assert all(r["agent_steps_per_s_best"] > 0 and r["compile_s"] > 0 for r in rows["env"])
+    assert all(r["compile_s"] > 0 and r["trace_s"] > 0 for r in rows["compile"])
+    [rss] = rows["rss"]
+    assert rss["capacity"] == 1024 and rss["peak_rss_mib"] > rss["rss_before_mib"] > 0
+    assert rss["replay_mib"] >= 1024 * 72 * 4 / 2**20  # 72 float32 per transition at least
+    assert "## Scaling with the swarm size" in markdown.read_text()
+
+
+def test_figures_draw_every_report_and_note_the_missing_ones(tmp_path):
+    import shutil
+    from pathlib import Path
+
+    from benchmarks import figures
+
+    results = tmp_path / "results"
+    results.mkdir()
+    committed = Path(__file__).resolve().parents[1] / "benchmarks" / "results"
+    for name in ("env.json", "train.json"):
+        shutil.copy(committed / name, results / name)
+    markdown = tmp_path / "BENCHMARKS.md"
+    assert figures.main(["--results", str(results), "--out", str(results / "figures"),
+                         "--markdown", str(markdown)]) == 0
+    stems = {"env_vs_num_envs", "train_vs_num_envs", "updates_vs_num_envs"}
+    assert {path.stem for path in (results / "figures").glob("*.png")} == stems
+    text = markdown.read_text()
+    assert "![env vs num envs](results/figures/env_vs_num_envs.png)" in text
+    assert "scaling.json not found" in text and "sweep.json not found" in text
+
+
+def _gpu_script_commands() -> list[list[str]]:
+    """The `run LIMIT MODULE ARGS...` lines of benchmarks/gpu.sh, as [MODULE, ARGS...]."""
+    import shlex
+    from pathlib import Path
+
+    script = (Path(__file__).resolve().parents[1] / "benchmarks" / "gpu.sh").read_text()
+    joined = script.replace("\\\n", " ").splitlines()
+    return [shlex.split(line)[2:] for line in joined if line.startswith("run ")]
+
+
+def test_gpu_script_parses_and_every_option_it_passes_exists():
+    import importlib
+    import subprocess
+    from pathlib import Path
+
+    script = Path(__file__).resolve().parents[1] / "benchmarks" / "gpu.sh"
+    subprocess.run(["bash", "-n", str(script)], check=True)
+    commands = _gpu_script_commands()
+    assert [command[0] for command in commands] == ["env", "train", "sweep", "flops"]
+    for name, *args in commands:
+        module = importlib.import_module(f"benchmarks.{name}")
+        module.parse_args([*args, "--out", "x.json", "--markdown", "x.md"])  # exits if unknown
+    assert "--num-envs 1024 4096 16384 65536" in " ".join(commands[0])
+    from benchmarks import figures
+    figures.parse_args(["--results", "r", "--out", "f", "--markdown", "m.md"])
+    assert "nvidia-smi --query-gpu=name --format=csv" in script.read_text()
