@@ -72,6 +72,7 @@ def _load_config_reporting_warnings(path: Path, overrides: list[str]):
 
 def _run_sweep(args: argparse.Namespace, overrides: list[str]) -> int:
     from uavdef_jax.config import ConfigError
+    from uavdef_jax.devices import DeviceError
     from uavdef_jax.experiments.sweep import (
         format_summary_table,
         load_sweep,
@@ -80,7 +81,6 @@ def _run_sweep(args: argparse.Namespace, overrides: list[str]) -> int:
     )
     from uavdef_jax.training.checkpoint import CheckpointError
     from uavdef_jax.training.runner import RunDirError
-    from uavdef_jax.training.sharding import DeviceError
 
     try:
         sweep = load_sweep(args.sweep, overrides, seeds=args.seeds)
@@ -100,7 +100,7 @@ def _run_sweep(args: argparse.Namespace, overrides: list[str]) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
-    from uavdef_jax.training.sharding import DeviceError, start_devices
+    from uavdef_jax.devices import DeviceError, start_devices
 
     try:
         start_devices(distributed=args.distributed)

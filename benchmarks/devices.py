@@ -14,7 +14,7 @@ to this script's own section of a Markdown file.
 
 from __future__ import annotations
 
-from uavdef_jax.training.sharding import start_devices
+from uavdef_jax.devices import start_devices
 
 start_devices()  # one XLA CPU device per core; must run before JAX's first operation
 

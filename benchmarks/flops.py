@@ -22,9 +22,11 @@ The FLOPs of one training iteration (`Trainer.iteration`) are counted two ways:
   each combination of (actor step, target refresh) that the iteration holds, because a
   `lax.cond` on a traced index counts as its costlier branch.
 
-The time is the best of `--repeats` calls of `Trainer.run_iterations(state, --iterations)`
-after a warm-up call that fills the buffer past one batch (every timed iteration does
-its gradient updates). The matmul FLOP/s of this machine is measured in the same run:
+The FLOPs are those of the one-device program whatever `--devices`: with D devices each
+does 1/D of the envs and of the batch. The time is the best of `--repeats` calls of the
+CLI runner's chunk of `--iterations` iterations (on `--devices` devices) after a warm-up
+call that fills the buffer past one batch (every timed iteration does its gradient
+updates). The matmul FLOP/s of this machine is measured in the same run:
 a chain of float32 [batch, width] x [width, width] matmuls in one jitted `lax.scan` (the
 shape of the networks' updates) and a large square one (the peak), each on one device
 and split over every device. Utilisation = FLOPs per iteration / seconds per iteration /
@@ -55,8 +57,9 @@ from jax.sharding import PartitionSpec as P
 
 from benchmarks.env import _positive_int, _rate, machine_info, machine_line, write_report
 from benchmarks.train import benchmark_overrides
-from uavdef_jax.config import Config, LearningBudgetWarning, TrainConfig, load_config
+from uavdef_jax.config import Config, LearningBudgetWarning, load_config
 from uavdef_jax.training.program import TARGET_NOISE_STREAM, Trainer, TrainState, make_trainer
+from uavdef_jax.training.runner import chunk_runner, initial_state
 
 DEFAULT_CONFIG = Path(__file__).resolve().parents[1] / "configs" / "default.yaml"
 MARKERS = ("<!-- flops-benchmark:start -->", "<!-- flops-benchmark:end -->")
@@ -85,9 +88,9 @@ def parse_args(argv: list[str]) -> argparse.Namespace:
                         help=f"iterations of one timed call (default {DEFAULTS['iterations']})")
     parser.add_argument("--repeats", type=_positive_int,
                         help=f"timed calls (default {DEFAULTS['repeats']})")
-    parser.add_argument("--devices", type=_positive_int, nargs="+", default=[1],
-                        help="devices the training runs on, one row each (default 1; more "
-                             "needs train.num_devices in the config)")
+    parser.add_argument("--devices", type=_positive_int, nargs="+", default=[1, 2],
+                        help="devices the training runs on (train.num_devices), one row "
+                             "each (default 1 2)")
     parser.add_argument("--matmul-width", type=_positive_int,
                         help="width of the representative [batch, w] x [w, w] matmul "
                              f"(default {DEFAULTS['matmul_width']})")
@@ -109,16 +112,10 @@ def parse_args(argv: list[str]) -> argparse.Namespace:
     return args
 
 
-def sharded_training_supported() -> bool:
-    """Whether this checkout's `TrainConfig` has `num_devices` (data-parallel training)."""
-    return "num_devices" in {field.name for field in dataclasses.fields(TrainConfig)}
-
-
 def benchmark_config(path: Path, overrides: list[str], num_envs: int, devices: int,
                      iterations: int, repeats: int) -> Config:
     """The config at `num_envs` (and `devices`), sized by `benchmarks.train` for the timing."""
-    device_overrides = [f"train.num_devices={devices}"] if sharded_training_supported() else []
-    sized = [*overrides, f"train.num_envs={num_envs}", *device_overrides]
+    sized = [*overrides, f"train.num_envs={num_envs}", f"train.num_devices={devices}"]
     with warnings.catch_warnings():  # a short measurement, not a run meant to learn
         warnings.simplefilter("ignore", LearningBudgetWarning)
         base = load_config(path, sized)
@@ -276,12 +273,19 @@ def warmup_calls(config: Config, iterations: int) -> int:
     return -(-config.warmup_iterations // iterations)
 
 
-def compile_run(trainer: Trainer, state: TrainState, iterations: int) -> tuple[Any, float]:
-    """`Trainer.run_iterations` for `iterations` iterations compiled (state donated), seconds."""
+def compile_run(config: Config, state: TrainState, iterations: int) -> tuple[Any, float]:
+    """The CLI runner's chunk of `iterations` iterations compiled (state donated, sharded
+    over `train.num_devices`), as `run(state, first_iteration)`, and its compile seconds."""
     start = time.perf_counter()
-    run = jax.jit(trainer.run_iterations, static_argnums=1, donate_argnums=0).lower(
-        state, iterations, np.int32(0)).compile()
-    return run, time.perf_counter() - start
+    compiled = chunk_runner(config, (), batched=False).lower(
+        (), state, iterations, np.int32(0)).compile()
+    seconds = time.perf_counter() - start
+
+    def run(state, first_iteration):
+        return compiled((), state, first_iteration)
+
+    run.compiled = compiled
+    return run, seconds
 
 
 def time_iterations(run: Callable, config: Config, state: TrainState, iterations: int,
@@ -349,17 +353,23 @@ def measure(config: Config, devices: int, iterations: int, repeats: int, seed: i
 
     `matmul[devices]` holds this machine's matmul FLOP/s on that many devices.
     """
-    trainer = make_trainer(config)
+    # An iteration's FLOPs do not depend on the device count (each device does 1/D of
+    # the envs and of the batch): count them on the one-device program.
+    one_device = dataclasses.replace(config, train=dataclasses.replace(config.train,
+                                                                       num_devices=1))
+    trainer = make_trainer(one_device)
     state = jax.jit(trainer.init)(jax.random.key(seed))
     per_row = hand_counts_per_row(trainer, state)
     first_timed = warmup_calls(config, iterations) * iterations
     timed = range(first_timed, first_timed + repeats * iterations)
     kinds = set().union(*(iteration_updates(config, i) for i in timed))
     pieces = xla_piece_flops(trainer, state, kinds)
-    run, compile_s = compile_run(trainer, state, iterations)
-    # The scan over iterations is counted once: one iteration, its update scan once too.
-    pieces["iteration_as_compiled"] = compiled_flops(run)
-    times = time_iterations(run, config, state, iterations, repeats)
+    start = initial_state(make_trainer(config), seed)
+    run, compile_s = compile_run(config, start, iterations)
+    # The scan over iterations is counted once: one iteration, its update scan once too
+    # (with D > 1 devices, one device's share of them).
+    pieces["iteration_as_compiled"] = compiled_flops(run.compiled)
+    times = time_iterations(run, config, start, iterations, repeats)
     hand = [hand_flops(config, per_row, i) for i in timed]
     hand_per_iteration = {part: float(np.mean([h[part] for h in hand])) for part in hand[0]}
     xla_per_iteration = float(np.mean([xla_iteration_flops(config, pieces, i) for i in timed]))
@@ -447,10 +457,6 @@ def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     command = " ".join(["python -m benchmarks.flops", shlex.join(argv)]).strip()
     notes, devices = [], sorted(set(args.devices))
-    if not sharded_training_supported() and devices != [1]:
-        notes.append(f"--devices {' '.join(map(str, devices))} asked, but this checkout has no "
-                     "train.num_devices (sharded training): one device measured only.")
-        devices = [1]
     too_many = [d for d in devices if d > len(jax.devices())]
     if too_many:
         raise SystemExit(f"--devices {too_many}: only {len(jax.devices())} devices here")

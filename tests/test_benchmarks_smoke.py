@@ -171,12 +171,13 @@ def test_flops_benchmark_counts_by_hand_and_with_xla(tmp_path):
     markdown.write_text("# Benchmarks\n\nKept.\n")
     out = tmp_path / "flops.json"
     # One kind of update (the actor steps and the targets refresh on every one): one compile.
-    assert flops.main(["--quick", "--devices", "1", "2", "--set", *TINY,
+    # Two devices: the FLOPs are the one-device program's, the time the sharded one's.
+    assert flops.main(["--quick", "--devices", "2", "--set", *TINY,
                        "agent.policy_delay=1", "agent.target_update_period=1",
                        "--out", str(out), "--markdown", str(markdown)]) == 0
     report = json.loads(out.read_text())
-    [row] = report["rows"]  # no train.num_devices in this checkout: one device only
-    assert row["devices"] == 1 and "one device measured only" in report["notes"][0]
+    [row] = report["rows"]
+    assert row["devices"] == 2
     # By hand: actor 73 -> 16 -> 2 (body-frame features), twin critics 75 -> 16 -> 1.
     actor, critics, critics_first = 2 * (73 * 16 + 16 * 2), 2 * 2 * (75 * 16 + 16), 4 * 75 * 16
     per_row = row["hand_flops_per_row"]

@@ -23,9 +23,9 @@ from jax.sharding import PartitionSpec as P
 import train
 from uavdef_jax.agents import Transition, make_ddpg
 from uavdef_jax.config import AgentConfig, ConfigError, config_from_dict
+from uavdef_jax.devices import DATA_AXIS, device_mesh
 from uavdef_jax.training.metrics import TIMING_COLUMNS
 from uavdef_jax.training.program import make_train
-from uavdef_jax.training.sharding import DATA_AXIS, device_mesh
 
 ROOT = Path(__file__).resolve().parents[1]
 SCALE = (2.0, 1.0)
@@ -193,3 +193,15 @@ def test_distributed_needs_the_whole_launch_environment(tmp_path, monkeypatch, c
     monkeypatch.delenv("JAX_PROCESS_ID", raising=False)
     assert train.main(TINY_CLI + ["--run-dir", str(tmp_path / "run"), "--distributed"]) == 2
     assert "['JAX_NUM_PROCESSES', 'JAX_PROCESS_ID'] are not" in capsys.readouterr().err
+
+
+def test_episodes_split_over_devices_have_the_outcomes_of_one_device():
+    from uavdef_jax.baselines import get_policy
+    from uavdef_jax.env.environment import UAVDefenseEnv
+    from uavdef_jax.evaluation import run_episodes
+
+    params = _config(1).env.make_params()
+    env, policy, key = UAVDefenseEnv(), get_policy("intercept"), jax.random.key(5)
+    one, two = (run_episodes(env, policy, params, key, 16, num_devices=d) for d in (1, 2))
+    for name in one._fields:
+        np.testing.assert_array_equal(getattr(two, name), getattr(one, name))

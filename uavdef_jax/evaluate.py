@@ -30,6 +30,7 @@ import jax.numpy as jnp
 from uavdef_jax.agents.ddpg import DDPG, Params, make_ddpg
 from uavdef_jax.baselines import POLICIES, Policy, get_policy, require_paper_observation
 from uavdef_jax.config import Config, ConfigError, load_config
+from uavdef_jax.devices import DeviceError, start_devices
 from uavdef_jax.env.environment import UAVDefenseEnv
 from uavdef_jax.env.params import EnvParams
 from uavdef_jax.evaluation import record_episode, run_episodes, summarize_outcomes
@@ -219,7 +220,7 @@ def evaluate_run(run_dir: str | Path | None, num_uavs: int | None = None,
                  episodes: int | None = None, seed: int = 0,
                  checkpoint: str | Path | None = None, figures: bool = True,
                  baselines: Sequence[str] | None = None,
-                 out_dir: str | Path | None = None) -> dict[str, Any]:
+                 out_dir: str | Path | None = None, num_devices: int = 1) -> dict[str, Any]:
     """Evaluate a greedy policy and the baselines on the same episodes; write eval.json.
 
     Args:
@@ -234,6 +235,7 @@ def evaluate_run(run_dir: str | Path | None, num_uavs: int | None = None,
         baselines: names from `POLICIES` to compare with (default: all of them).
         out_dir: where to write (default: `output_dir`: the run dir, or
             `EVAL_ROOT/<policy dir name>`; never inside a policy dir).
+        num_devices: split the episodes over this many devices (the same results).
 
     Returns:
         The JSON-ready result that was written to `out_dir/eval.json` and
@@ -263,7 +265,8 @@ def evaluate_run(run_dir: str | Path | None, num_uavs: int | None = None,
     key_eval, key_plot = evaluation_keys(seed)
     notes = []
     start = time.perf_counter()
-    learned = summarize_outcomes(run_episodes(env, policy, params, key_eval, episodes))
+    learned = summarize_outcomes(run_episodes(env, policy, params, key_eval, episodes,
+                                              num_devices))
     baseline_summaries = {}
     try:
         require_paper_observation(params)
@@ -271,7 +274,8 @@ def evaluate_run(run_dir: str | Path | None, num_uavs: int | None = None,
         notes.append(f"baselines skipped: {error}")
     else:
         baseline_summaries = {
-            name: summarize_outcomes(run_episodes(env, baseline, params, key_eval, episodes))
+            name: summarize_outcomes(run_episodes(env, baseline, params, key_eval, episodes,
+                                                  num_devices))
             for name, baseline in baseline_policies.items()}
     result = {
         "run_dir": None if run_dir is None else str(run_dir),
@@ -362,6 +366,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                         f"(default: all; none if the flag has no names)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--no-figures", action="store_true", help="write eval.json only")
+    parser.add_argument("--devices", type=positive_int, default=1, metavar="N",
+                        help="split the episodes over N devices (on a CPU, one per core; "
+                             "the same results)")
     return parser.parse_args(argv)
 
 
@@ -369,11 +376,12 @@ def main(argv: list[str] | None = None) -> int:
     """Run the CLI: 0 on success, 2 (with the reason on stderr) on a bad run or checkpoint."""
     args = parse_args(argv)
     try:
+        start_devices()
         result = evaluate_run(args.run_dir, num_uavs=args.num_uavs, episodes=args.episodes,
                               seed=args.seed, checkpoint=args.checkpoint,
                               figures=not args.no_figures, baselines=args.baselines,
-                              out_dir=args.out)
-    except (ConfigError, CheckpointError, RunDirError, ValueError) as error:
+                              out_dir=args.out, num_devices=args.devices)
+    except (ConfigError, CheckpointError, RunDirError, DeviceError, ValueError) as error:
         print(f"error: {error}", file=sys.stderr)
         return 2
     print(f"checkpoint {result['checkpoint']} (trained with {result['train_num_uavs']} UAVs), "

@@ -8,8 +8,11 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.sharding import Mesh, NamedSharding
+from jax.sharding import PartitionSpec as P
 
 from uavdef_jax.baselines import Policy
+from uavdef_jax.devices import DATA_AXIS, device_mesh
 from uavdef_jax.env.draws import sample_step_draws
 from uavdef_jax.env.environment import UAVDefenseEnv
 from uavdef_jax.env.params import EnvParams
@@ -41,7 +44,7 @@ class Trajectory(NamedTuple):
 
 
 def play_first_episodes(env: UAVDefenseEnv, act, params: EnvParams, key: jax.Array,
-                        num_episodes: int) -> tuple[jax.Array, ...]:
+                        num_episodes: int, mesh: Mesh | None = None) -> tuple[jax.Array, ...]:
     """Traceable core of `run_episodes`: (outcome, guidance, length, crashes), each [E],
     and at_bound [E, 2], the count of UAV-cycles whose a_par and a_perp were at a bound.
 
@@ -49,9 +52,16 @@ def play_first_episodes(env: UAVDefenseEnv, act, params: EnvParams, key: jax.Arr
     it may close over traced values (e.g. network parameters inside a jitted
     training program). An action component counts as at a bound when its
     magnitude is at least `AT_BOUND` of the bound (or beyond it: the env clips).
+    With a `mesh` (one `data` axis) the episodes are split over its devices
+    (XLA partitions the loop); the results are those of one device.
     """
+    def spread(tree):
+        if mesh is None:
+            return tree
+        return jax.lax.with_sharding_constraint(tree, NamedSharding(mesh, P(DATA_AXIS)))
+
     reset_keys = jax.random.split(key, num_episodes + 1)
-    obs, state = jax.vmap(env.reset, (0, None))(reset_keys[1:], params)
+    obs, state = spread(jax.vmap(env.reset, (0, None))(reset_keys[1:], params))
     zeros = jnp.zeros(num_episodes, jnp.int32)
     step = jax.vmap(env.step, (0, 0, 0, None))
     bound = jnp.stack([params.accel_tangential_max, params.accel_normal_max])
@@ -69,6 +79,7 @@ def play_first_episodes(env: UAVDefenseEnv, act, params: EnvParams, key: jax.Arr
         obs, state, _, terminated, truncated, info = step(
             jax.random.split(step_key, num_episodes), state, action, params
         )
+        obs, state = spread((obs, state))
         ends_now = (terminated | truncated) & ~done
         outcome = jnp.where(ends_now, info["outcome"], outcome)
         guidance = jnp.where(ends_now, info["guidance"], guidance)
@@ -81,26 +92,29 @@ def play_first_episodes(env: UAVDefenseEnv, act, params: EnvParams, key: jax.Arr
     return jax.lax.while_loop(not_all_done, body, init)[4:]
 
 
-@partial(jax.jit, static_argnames=("env", "policy", "num_episodes"))
-def _first_episodes(env, policy, params, key, num_episodes):
+@partial(jax.jit, static_argnames=("env", "policy", "num_episodes", "mesh"))
+def _first_episodes(env, policy, params, key, num_episodes, mesh):
     def act(act_key, obs):
         return jax.vmap(policy, (0, 0, None))(jax.random.split(act_key, num_episodes), obs, params)
 
-    return play_first_episodes(env, act, params, key, num_episodes)
+    return play_first_episodes(env, act, params, key, num_episodes, mesh)
 
 
 def run_episodes(
-    env: UAVDefenseEnv, policy: Policy, params: EnvParams, key: jax.Array, num_episodes: int
+    env: UAVDefenseEnv, policy: Policy, params: EnvParams, key: jax.Array, num_episodes: int,
+    num_devices: int = 1,
 ) -> EpisodeOutcomes:
     """Play `num_episodes` independent episodes (one per env slot) to their end.
 
-    Compiles once per (env, policy, num_episodes, static params); the loop stops
-    as soon as every episode has ended.
+    Compiles once per (env, policy, num_episodes, static params, num_devices); the
+    loop stops as soon as every episode has ended. `num_devices` > 1 splits the
+    episodes over the first devices of `jax.devices()` (the same outcomes).
     """
     if num_episodes < 1:
         raise ValueError(f"num_episodes={num_episodes} must be >= 1")
+    mesh = device_mesh(num_devices) if num_devices > 1 else None
     outcome, guidance, length, crashes, at_bound = (
-        np.asarray(a) for a in _first_episodes(env, policy, params, key, num_episodes))
+        np.asarray(a) for a in _first_episodes(env, policy, params, key, num_episodes, mesh))
     return EpisodeOutcomes(outcome, guidance, length, crashes,
                            at_bound=at_bound / (length[:, None] * params.num_uavs))
 

@@ -27,6 +27,7 @@ import numpy as np
 
 from uavdef_jax.baselines import POLICIES, get_policy, require_paper_observation
 from uavdef_jax.config import ConfigError
+from uavdef_jax.devices import DeviceError, start_devices
 from uavdef_jax.env.environment import UAVDefenseEnv
 from uavdef_jax.evaluate import evaluation_keys, greedy_policy, load_run_policy
 from uavdef_jax.evaluation import EpisodeOutcomes, run_episodes, summarize_outcomes
@@ -82,7 +83,7 @@ def aggregate_seeds(per_seed: dict[int, EpisodeOutcomes]) -> dict[str, Any]:
 
 def evaluate_sweep(run_dir: str | Path, sizes: Sequence[int], episodes: int, seed: int = 0,
                    checkpoint: str = BEST, baselines: Sequence[str] | None = None,
-                   ) -> dict[str, Any]:
+                   num_devices: int = 1) -> dict[str, Any]:
     """Evaluate each seed's policy at every swarm size in `sizes`; write sweep_eval.json.
 
     Args:
@@ -92,6 +93,7 @@ def evaluate_sweep(run_dir: str | Path, sizes: Sequence[int], episodes: int, see
         seed: PRNG seed of the evaluation episodes.
         checkpoint: ``best`` (the policy kept for its greedy success) or ``latest``.
         baselines: names from `POLICIES` to play the same episodes (default: all).
+        num_devices: split the episodes over this many devices (the same results).
 
     Returns:
         The JSON-ready result: `sizes[str(n)]` from `aggregate_seeds` (with its
@@ -123,7 +125,7 @@ def evaluate_sweep(run_dir: str | Path, sizes: Sequence[int], episodes: int, see
         start = time.perf_counter()
         params = env_config.make_params(size)
         per_seed = {s: run_episodes(env, greedy_policy(p.agent, p.actor_params), params, key,
-                                    episodes) for s, p in policies.items()}
+                                    episodes, num_devices) for s, p in policies.items()}
         result["sizes"][str(size)] = {"episodes": episodes, **aggregate_seeds(per_seed)}
         try:
             require_paper_observation(params)
@@ -131,7 +133,8 @@ def evaluate_sweep(run_dir: str | Path, sizes: Sequence[int], episodes: int, see
             result["baselines"][str(size)] = {}
         else:
             result["baselines"][str(size)] = {
-                name: summarize_outcomes(run_episodes(env, policy, params, key, episodes))
+                name: summarize_outcomes(run_episodes(env, policy, params, key, episodes,
+                                                      num_devices))
                 for name, policy in baseline_policies.items()}
         result["seconds"][str(size)] = time.perf_counter() - start
     for part in ("sizes", "baselines", "seconds"):
@@ -183,6 +186,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--baselines", nargs="*", choices=sorted(POLICIES), default=None,
                         metavar="NAME", help="baselines to compare with (default: all)")
     parser.add_argument("--seed", type=int, default=0, help="PRNG seed of the episodes")
+    parser.add_argument("--devices", type=positive_int, default=1, metavar="N",
+                        help="split the episodes over N devices (on a CPU, one per core; "
+                             "the same results)")
     return parser.parse_args(argv)
 
 
@@ -190,9 +196,11 @@ def main(argv: list[str] | None = None) -> int:
     """Run the CLI: 0 on success, 2 (with the reason on stderr) on bad input."""
     args = parse_args(argv)
     try:
+        start_devices()
         result = evaluate_sweep(args.run_dir, args.num_uavs, args.episodes, seed=args.seed,
-                                checkpoint=args.checkpoint, baselines=args.baselines)
-    except (ConfigError, CheckpointError, RunDirError, ValueError) as error:
+                                checkpoint=args.checkpoint, baselines=args.baselines,
+                                num_devices=args.devices)
+    except (ConfigError, CheckpointError, RunDirError, DeviceError, ValueError) as error:
         print(f"error: {error}", file=sys.stderr)
         return 2
     print(format_table(result))

@@ -44,6 +44,7 @@ from uavdef_jax.agents.ddpg import (
     perturb_action,
 )
 from uavdef_jax.config import Config
+from uavdef_jax.devices import DATA_AXIS, device_mesh
 from uavdef_jax.env.environment import UAVDefenseEnv
 from uavdef_jax.env.params import EnvParams
 from uavdef_jax.env.reward import OUTCOME_NAMES
@@ -58,14 +59,7 @@ from uavdef_jax.replay import (
 )
 from uavdef_jax.training.neighbours import with_neighbour_context
 from uavdef_jax.training.nstep import Step, n_step_transition, one_step_transition, push
-from uavdef_jax.training.sharding import (
-    DATA_AXIS,
-    device_layout,
-    device_mesh,
-    device_view,
-    local_view,
-    state_specs,
-)
+from uavdef_jax.training.sharding import device_layout, device_view, local_view, state_specs
 
 NUM_GUIDANCE_LAWS = 2
 TARGET_NOISE_STREAM = 1  # folded into each update's key for target policy smoothing

@@ -22,11 +22,12 @@ from jax.experimental import multihost_utils
 from tqdm import tqdm
 
 from uavdef_jax.config import Config, config_to_dict, load_config, save_config
+from uavdef_jax.devices import device_mesh
 from uavdef_jax.env.reward import ENEMY_DESTROYED
 from uavdef_jax.training import checkpoint as ckpt
 from uavdef_jax.training.metrics import MetricsLog, chunk_row, parameter_stats
 from uavdef_jax.training.program import Trainer, TrainState, iterations_program, make_trainer
-from uavdef_jax.training.sharding import device_mesh, state_shardings
+from uavdef_jax.training.sharding import state_shardings
 from uavdef_jax.training.traced import stacked_values, static_key, swept_fields, with_values
 
 CONFIG_FILE = "config.yaml"
