@@ -69,6 +69,7 @@ bench: $(BENCH_STAMP)
 	$(PY) -m benchmarks.env_breakdown
 	$(PY) -m benchmarks.replay
 	$(PY) -m benchmarks.train
+	$(PY) -m benchmarks.devices
 	$(PY) -m benchmarks.flops
 	$(PY) -m benchmarks.scaling
 	$(PY) -m benchmarks.seeds

@@ -48,24 +48,27 @@ def parse_args(argv: list[str]) -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--num-envs", type=_positive_int, nargs="+",
-                        default=DEFAULTS["num_envs"])
-    parser.add_argument("--devices", type=_positive_int, nargs="+", default=DEFAULTS["devices"],
-                        help="device counts to compare (at most len(jax.devices()))")
-    parser.add_argument("--iterations", type=_positive_int, default=DEFAULTS["iterations"],
-                        help="iterations per timed call")
-    parser.add_argument("--repeats", type=_positive_int, default=DEFAULTS["repeats"],
-                        help="timed calls per device count")
+                        help=f"batch sizes (default {DEFAULTS['num_envs']})")
+    parser.add_argument("--devices", type=_positive_int, nargs="+",
+                        help="device counts to compare, at most len(jax.devices()) "
+                             f"(default {DEFAULTS['devices']})")
+    parser.add_argument("--iterations", type=_positive_int,
+                        help=f"iterations per timed call (default {DEFAULTS['iterations']})")
+    parser.add_argument("--repeats", type=_positive_int,
+                        help=f"timed calls per device count (default {DEFAULTS['repeats']})")
     parser.add_argument("--config", type=Path, default=DEFAULT_CONFIG)
     parser.add_argument("--set", dest="overrides", nargs="+", default=[],
                         metavar="SECTION.KEY=VALUE", help="config overrides")
     parser.add_argument("--quick", action="store_true",
-                        help="a seconds-long smoke run: 8 envs, tiny networks, one call each")
+                        help="a seconds-long smoke run: 8 envs, tiny networks, one call each "
+                             "(explicit options still win)")
     parser.add_argument("--out", type=Path, default=Path("benchmarks/results/devices.json"))
     parser.add_argument("--markdown", type=Path, default=Path("BENCHMARKS.md"))
     args = parser.parse_args(argv)
-    if args.quick:
-        for name, value in QUICK.items():
+    for name, value in (QUICK if args.quick else DEFAULTS).items():
+        if getattr(args, name) is None:
             setattr(args, name, value)
+    if args.quick:
         args.overrides = QUICK_OVERRIDES + args.overrides
     return args
 

@@ -2,7 +2,7 @@
 
 Run from the repository root after the benchmarks: `python -m benchmarks.figures`
 (`--help` for the options). Each figure reads one report of `--results`
-(env.json, train.json, scaling.json, sweep.json); a missing report skips its figures
+(env.json, train.json, devices.json, scaling.json, sweep.json); a missing report skips its figures
 and says so. Writes the PNGs to `--out` and a section of `--markdown` embedding them.
 """
 
@@ -129,6 +129,19 @@ def updates_vs_num_envs(report: Report, axes) -> None:
     axes.legend(fontsize=8)
 
 
+def train_vs_devices(report: Report, axes) -> None:
+    """Training env-steps/s (best) against the device count, one line per num_envs."""
+    by_num_envs: dict[int, list[Report]] = {}
+    for row in report["rows"]:
+        by_num_envs.setdefault(row["num_envs"], []).append(row)
+    for num_envs, rows in sorted(by_num_envs.items()):
+        devices = [r["num_devices"] for r in rows]
+        axes.plot(devices, [r["env_steps_per_s_best"] for r in rows], marker="o",
+                  label=f"{num_envs} envs")
+    axes.set_xticks(sorted({r["num_devices"] for r in report["rows"]}))
+    axes.legend(fontsize=8)
+
+
 def sweep_vs_size(report: Report, axes) -> None:
     """Seconds of S members in one program and one by one, with and without compiling."""
     rows = report["sizes"]
@@ -153,6 +166,8 @@ FIGURES: list[tuple[str, str, str, str, str, bool, bool, Callable]] = [
      True, True, train_vs_num_envs),
     ("updates_vs_num_envs", "train.json", "Training updates", "num_envs", "updates/s",
      True, True, updates_vs_num_envs),
+    ("train_vs_devices", "devices.json", "Training throughput", "devices", "env-steps/s",
+     False, True, train_vs_devices),
     ("compile_vs_num_uavs", "scaling.json", "Compile time", "num_uavs", "seconds",
      True, False, compile_vs_num_uavs),
     ("rss_vs_capacity", "scaling.json", "Peak memory", "replay capacity (transitions)",

@@ -253,6 +253,33 @@ def test_figures_draw_every_report_and_note_the_missing_ones(tmp_path):
     text = markdown.read_text()
     assert "![env vs num envs](results/figures/env_vs_num_envs.png)" in text
     assert "scaling.json not found" in text and "sweep.json not found" in text
+    assert "devices.json not found" in text
+
+
+def test_devices_benchmark_times_each_device_count_and_draws_it(tmp_path):
+    from benchmarks import devices, figures
+
+    markdown = tmp_path / "BENCHMARKS.md"
+    markdown.write_text("# Benchmarks\n")
+    out = tmp_path / "devices.json"
+    assert devices.main(["--quick", "--out", str(out), "--markdown", str(markdown)]) == 0
+    rows = json.loads(out.read_text())["rows"]
+    assert [(r["num_envs"], r["num_devices"]) for r in rows] == [(8, 1), (8, 2)]
+    assert rows[0]["speedup_best"] == 1.0
+    assert all(r["env_steps_per_s_best"] > 0 and r["updates_per_s_best"] > 0 for r in rows)
+    assert "## Training throughput against devices" in markdown.read_text()
+    assert figures.main(["--results", str(tmp_path), "--out", str(tmp_path / "figures"),
+                         "--markdown", str(markdown)]) == 0
+    assert (tmp_path / "figures" / "train_vs_devices.png").exists()
+
+
+def test_devices_benchmark_refuses_more_devices_than_jax_sees(tmp_path, capsys):
+    from benchmarks import devices
+
+    assert devices.main(["--quick", "--devices", "1", "64", "--out", str(tmp_path / "d.json"),
+                         "--markdown", str(tmp_path / "B.md")]) == 2
+    assert "--devices 64 asks for more than the 2 device(s)" in capsys.readouterr().err
+    assert not (tmp_path / "d.json").exists()
 
 
 def _gpu_script_commands() -> list[list[str]]:
