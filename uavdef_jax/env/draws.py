@@ -13,6 +13,7 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+from jax.extend.random import threefry_2x32, threefry_prng_impl
 
 from uavdef_jax.env.params import EnvParams
 
@@ -57,14 +58,33 @@ def _reset_draws_from(uniforms: jax.Array, normals: jax.Array, num_uavs: int) ->
     )
 
 
+def random_words(key: jax.Array, count: int) -> jax.Array:
+    """`count` random uint32 words [count] from one PRNG key, in the key's own implementation.
+
+    A threefry key (JAX's default) hashes the counters 0..count-1 with Threefry-2x32
+    and keeps both output words of every block: ceil(count / 2) blocks, as
+    `jax.random.bits` does with `jax_threefry_partitionable` off, where the default
+    partitionable `jax.random.bits` spends a whole block on each word. Any other
+    impl (`jax.random.key(seed, impl="rbg")`, "unsafe_rbg", "philox2x32", ...)
+    gives `jax.random.bits` of that impl. Raw uint32 keys (`jax.random.PRNGKey`)
+    count as keys of the default impl.
+    """
+    if not jnp.issubdtype(key.dtype, jax.dtypes.prng_key):
+        key = jax.random.wrap_key_data(key)
+    if str(jax.random.key_impl(key)) == threefry_prng_impl.name:
+        return threefry_2x32(jax.random.key_data(key), jnp.arange(count, dtype=jnp.uint32))
+    return jax.random.bits(key, (count,), jnp.uint32)
+
+
 def _uniforms_and_normals(key: jax.Array, num_uniforms: int, num_normals: int):
-    """One threefry call for everything: uniforms in [0, 1) and standard normals.
+    """One call of the key's generator for everything: uniforms in [0, 1) and standard normals.
 
     Uniforms take the top 23 bits of a word as the mantissa of a float in
     [1, 2), minus 1 (as `jax.random.uniform` does); normals are
     `sqrt(2) erfinv(2u - 1)` of further uniforms (as `jax.random.normal` does).
+    Returns uniforms [num_uniforms] and normals [num_normals], float32.
     """
-    bits = jax.random.bits(key, (num_uniforms + num_normals,), jnp.uint32)
+    bits = random_words(key, num_uniforms + num_normals)
     mantissa = (bits >> 9) | jnp.uint32(0x3F800000)
     uniforms = jax.lax.bitcast_convert_type(mantissa, jnp.float32) - 1.0
     lowest = jnp.nextafter(jnp.float32(-1.0), jnp.float32(0.0))
@@ -83,8 +103,9 @@ def sample_step_draws(key: jax.Array, params: EnvParams) -> StepDraws:
     """Draw everything a step (and its possible auto-reset) needs.
 
     The draws of a reset are made on every step (under `vmap` both branches of
-    an auto-reset are computed anyway); all come from one threefry call, whose
-    cost dominates: 10N + 5 32-bit words per env step.
+    an auto-reset are computed anyway); all come from one call of the key's
+    generator (`random_words`), whose cost dominates: 10N + 5 32-bit words per
+    env step, 5N + 3 Threefry blocks with a default key.
     """
     n = params.num_uavs
     uniforms, normals = _uniforms_and_normals(key, n + _num_reset_uniforms(n), 4 * n)
