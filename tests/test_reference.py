@@ -62,8 +62,10 @@ def _actions(key, num_envs, num_uavs, step):
     return actions.at[..., 0].set(jnp.where(poisoned, bad_value, actions[..., 0]))
 
 
-def run_side_by_side(params, num_envs, num_steps, seed=0):
+def run_side_by_side(params, num_envs, num_steps, seed=0, key_impl="threefry2x32"):
     """Teacher-forced comparison: each step both sides start from the JAX state.
+
+    The draws come from keys of `key_impl` (any JAX PRNG impl); both sides consume them.
 
     Thresholded booleans (fired, kills, crashed) and neighbour orders must match
     exactly: float32 vs float64 differences could flip one only within ~1e-6 of a
@@ -79,7 +81,7 @@ def run_side_by_side(params, num_envs, num_steps, seed=0):
     jax_step = jax.jit(jax.vmap(env.step_with_draws, (0, 0, 0, None)))
     jax_observe = jax.jit(jax.vmap(env.observe, (0, None)))
 
-    key = jax.random.key(seed)
+    key = jax.random.key(seed, impl=key_impl)
     key, reset_key = jax.random.split(key)
     draws = reset_draws(jax.random.split(reset_key, num_envs), params)
     state = jax_reset(draws, params)
@@ -142,4 +144,10 @@ def test_reference_agrees_over_thousands_of_steps_with_every_outcome():
 def test_reference_agrees_for_other_swarms_and_modes(overrides):
     _, params = uavdef_jax.make(**overrides)
     outcomes = run_side_by_side(params, num_envs=32, num_steps=120, seed=2)
+    assert {1, 2} <= set(np.unique(outcomes)), "both the kill and the hit branch must run"
+
+
+def test_reference_agrees_on_the_draws_of_rbg_keys():
+    _, params = uavdef_jax.make()
+    outcomes = run_side_by_side(params, num_envs=32, num_steps=120, seed=3, key_impl="rbg")
     assert {1, 2} <= set(np.unique(outcomes)), "both the kill and the hit branch must run"

@@ -53,7 +53,9 @@ class UAVDefenseEnv:
         """Advance one cycle; a finished episode is replaced by a fresh one.
 
         Args:
-            key: PRNG key for this step (detection noise, kills, auto-reset).
+            key: PRNG key for this step (detection noise, kills, auto-reset), of
+                any JAX impl, e.g. `jax.random.key(seed, impl="rbg")`; its words
+                come from `draws.random_words` (docs/model.md, "Random draws").
             state: the episode's state.
             action: [N, 2] (a_par, a_perp) in units/s^2; clipped to the bounds,
                 non-finite rows are treated as zero acceleration.
