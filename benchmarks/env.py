@@ -80,6 +80,9 @@ def parse_args(argv: list[str]) -> argparse.Namespace:
                         help=f"scan length of one timed call (default {DEFAULTS['steps']})")
     parser.add_argument("--repeats", type=_positive_int,
                         help=f"timed calls per size (default {DEFAULTS['repeats']})")
+    parser.add_argument("--prng-impl", default=None,
+                        help="JAX PRNG impl of the keys ours gets, e.g. rbg, unsafe_rbg, "
+                             "philox2x32 (default: JAX's default, threefry2x32)")
     parser.add_argument("--quick", action="store_true",
                         help=f"smoke-test sizes {QUICK} (explicit options still win)")
     parser.add_argument("--out", type=Path, default=Path("benchmarks/results/env.json"))
@@ -93,6 +96,10 @@ def parse_args(argv: list[str]) -> argparse.Namespace:
             uavdef_jax.make_params(num_uavs)
         except ValueError as error:
             parser.error(str(error))
+    try:
+        args.prng_impl = str(jax.random.key_impl(jax.random.key(0, impl=args.prng_impl)))
+    except ValueError as error:
+        parser.error(f"--prng-impl: {error}")
     return args
 
 
@@ -123,10 +130,14 @@ def make_rollout(step: Callable, sample_action: Callable, steps: int, jit: bool 
     return jax.jit(rollout) if jit else rollout
 
 
-def time_rollout(rollout: Callable, state: Any, repeats: int) -> tuple[float, list[float], float]:
-    """Time the first call (compile + one run) and `repeats` further calls; return the checksum."""
+def time_rollout(rollout: Callable, state: Any, repeats: int, prng_impl: str | None = None
+                 ) -> tuple[float, list[float], float]:
+    """Time the first call (compile + one run) and `repeats` further calls; return the checksum.
+
+    The rollout's key is of `prng_impl` (None: JAX's default impl).
+    """
     start = time.perf_counter()
-    key, state, total = jax.block_until_ready(rollout(jax.random.key(1), state))
+    key, state, total = jax.block_until_ready(rollout(jax.random.key(1, impl=prng_impl), state))
     compile_s = time.perf_counter() - start
     times = []
     for _ in range(repeats):
@@ -149,18 +160,23 @@ def result_row(impl: str, num_envs: int, num_uavs: int | None, num_agents: int, 
     return row
 
 
-def bench_ours(num_envs: int, num_uavs: int, steps: int, repeats: int) -> Row:
-    """uavdef_jax: vmapped `env.step`, actions uniform in the action space, one device."""
+def bench_ours(num_envs: int, num_uavs: int, steps: int, repeats: int,
+               prng_impl: str | None = None) -> Row:
+    """uavdef_jax: vmapped `env.step`, actions uniform in the action space, one device.
+
+    Every key (reset, rollout, per-env step keys) is of `prng_impl` (None: JAX's default).
+    """
     env, params = uavdef_jax.make(num_uavs)
     rollout = make_rollout(*_ours_step_and_actions(env, params, num_envs), steps)
     reset = jax.jit(jax.vmap(env.reset, in_axes=(0, None)))
-    _, state = reset(jax.random.split(jax.random.key(0), num_envs), params)
-    compile_s, times, checksum = time_rollout(rollout, state, repeats)
+    _, state = reset(jax.random.split(jax.random.key(0, impl=prng_impl), num_envs), params)
+    compile_s, times, checksum = time_rollout(rollout, state, repeats, prng_impl)
     return result_row("ours", num_envs, num_uavs, num_uavs, steps, compile_s=compile_s,
                       times_s=times, checksum=checksum)
 
 
-def bench_ours_sharded(num_envs: int, num_uavs: int, steps: int, repeats: int) -> Row:
+def bench_ours_sharded(num_envs: int, num_uavs: int, steps: int, repeats: int,
+                       prng_impl: str | None = None) -> Row:
     """The same rollout with the envs split over every CPU device (one per core).
 
     Each device runs `num_envs / devices` envs with its own key stream; nothing is
@@ -190,8 +206,8 @@ def bench_ours_sharded(num_envs: int, num_uavs: int, steps: int, repeats: int) -
 
     reset = jax.jit(jax.vmap(env.reset, in_axes=(0, None)),
                     out_shardings=NamedSharding(mesh, P("envs")))
-    _, state = reset(jax.random.split(jax.random.key(0), num_envs), params)
-    compile_s, times, checksum = time_rollout(rollout, state, repeats)
+    _, state = reset(jax.random.split(jax.random.key(0, impl=prng_impl), num_envs), params)
+    compile_s, times, checksum = time_rollout(rollout, state, repeats, prng_impl)
     return result_row(impl, num_envs, num_uavs, num_uavs, steps, compile_s=compile_s,
                       times_s=times, checksum=checksum, devices=len(devices))
 
@@ -285,9 +301,10 @@ def run_all(args: argparse.Namespace) -> list[Row]:
     for num_envs in args.num_envs:
         record(bench_simple_tag(num_envs, args.steps, args.repeats))
         for num_uavs in args.num_uavs:
-            record(bench_ours(num_envs, num_uavs, args.steps, args.repeats))
+            record(bench_ours(num_envs, num_uavs, args.steps, args.repeats, args.prng_impl))
             if num_envs >= SHARDED_MIN_ENVS:
-                record(bench_ours_sharded(num_envs, num_uavs, args.steps, args.repeats))
+                record(bench_ours_sharded(num_envs, num_uavs, args.steps, args.repeats,
+                                          args.prng_impl))
             record(bench_numpy(num_envs, num_uavs, args.steps, args.repeats))
     return rows
 
@@ -386,6 +403,7 @@ def markdown_section(report: dict[str, Any]) -> str:
         f"calls where they would exceed {NUMPY_BUDGET_S:.0f} s.",
         f"simple_tag: JaxMARL `{TAG_ENV_ID}` (3 adversaries + 1 good agent, continuous "
         "actions), independent of num_uavs.",
+        f"Ours: keys of JAX's `{config['prng_impl']}` PRNG impl (`--prng-impl`).",
         "ours / simple_tag and ours / NumPy compare single-device runs. \"All cores\": the "
         f"envs split over {machine['cores']} XLA CPU devices (one per core) with `shard_map`, "
         f"from {SHARDED_MIN_ENVS} envs up.",
@@ -440,7 +458,8 @@ def main(argv: list[str] | None = None) -> int:
     report = {"machine": machine_info(),
               "config": {"num_envs": args.num_envs, "num_uavs": args.num_uavs,
                          "steps": args.steps, "repeats": args.repeats, "command": command,
-                         "out": str(args.out), "numpy_budget_s": NUMPY_BUDGET_S},
+                         "out": str(args.out), "numpy_budget_s": NUMPY_BUDGET_S,
+                         "prng_impl": args.prng_impl},
               "measurements": rows, "table": comparison_rows(rows)}
     write_report(report, args.out, args.markdown, markdown_section(report))
     return 0

@@ -16,6 +16,19 @@ def _run(tmp_path):
     return json.loads(out.read_text()), markdown.read_text()
 
 
+def test_prng_impl_option_names_the_impl_and_rejects_unknown_ones(capsys):
+    assert env_bench.parse_args(["--quick"]).prng_impl == "threefry2x32"
+    assert env_bench.parse_args(["--quick", "--prng-impl", "rbg"]).prng_impl == "rbg"
+    with pytest.raises(SystemExit):
+        env_bench.parse_args(["--quick", "--prng-impl", "no_such_impl"])
+    assert "--prng-impl" in capsys.readouterr().err
+
+
+def test_ours_runs_with_rbg_keys():
+    row = env_bench.bench_ours(num_envs=4, num_uavs=5, steps=3, repeats=1, prng_impl="rbg")
+    assert row["status"] == "ok" and row["agent_steps_per_s_best"] > 0
+
+
 def _by_impl(report):
     return {row["impl"]: row for row in report["measurements"]}
 
@@ -37,6 +50,7 @@ def test_quick_benchmark_writes_json_and_replaces_its_markdown_section(tmp_path,
     assert text.startswith("# Benchmarks\n\nIntro kept.\n")
     assert text.count(env_bench.MARKER_START) == text.count(env_bench.MARKER_END) == 1
     assert "| num_envs | num_uavs |" in text and "\n| 4 | 5 | " in text
+    assert report["config"]["prng_impl"] == "threefry2x32" and "`threefry2x32` PRNG" in text
 
     monkeypatch.setitem(sys.modules, "jaxmarl", None)  # the run without the bench extra
     report, rerun = _run(tmp_path)
