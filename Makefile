@@ -23,13 +23,17 @@ install: $(STAMP)
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .
 
+# One pytest worker per core (most of a test's time is XLA compiling, on one core); a
+# module's tests share a worker, so its module-scoped fixtures (a trained run) run once.
 test: lint
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q -n auto --dist loadfile
 
-# Trains configs/default.yaml into $(RUN_DIR) (continuing it if it exists) and evaluates the
-# policy with the best greedy success during training on 2048 fresh episodes.
+# Trains configs/default.yaml into $(RUN_DIR) (continuing it if it exists) on every device
+# that divides its sizes (both cores of a 2-core CPU: 1.47x one device, BENCHMARKS.md) and
+# evaluates the policy with the best greedy success during training on 2048 fresh episodes.
+DEVICES ?= all
 train: $(STAMP)
-	$(PY) train.py --config configs/default.yaml --run-dir $(RUN_DIR) \
+	$(PY) train.py --config configs/default.yaml --run-dir $(RUN_DIR) --devices $(DEVICES) \
 		$$(test -f $(RUN_DIR)/config.yaml && echo --resume)
 	$(PY) -m uavdef_jax.evaluate --run-dir $(RUN_DIR) --num-uavs 5 --checkpoint best
 

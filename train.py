@@ -42,9 +42,10 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--set", dest="overrides", action="append", default=[],
                         metavar="SECTION.KEY=VALUE",
                         help="override a config value, e.g. --set agent.gamma=0.95 (repeatable)")
-    parser.add_argument("--devices", type=int, metavar="N",
+    parser.add_argument("--devices", type=_device_count, metavar="N",
                         help="train data-parallel over N devices (train.num_devices): on a "
-                             "CPU, one per core")
+                             "CPU, one per core; 'all': the most devices JAX sees that the "
+                             "config's sizes divide evenly")
     parser.add_argument("--distributed", action="store_true",
                         help="join a multi-process run (jax.distributed) from "
                              "JAX_COORDINATOR_ADDRESS, JAX_NUM_PROCESSES and JAX_PROCESS_ID "
@@ -52,6 +53,41 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                              "devices of all processes (docs/scaling.md)")
     parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     return parser.parse_args(argv)
+
+
+def _device_count(text: str) -> int | str:
+    """`--devices`: a whole number (the config checks its range) or 'all'."""
+    if text == "all":
+        return text
+    try:
+        return int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is neither a whole number nor 'all'") from None
+
+
+def _devices_override(args: argparse.Namespace, overrides: list[str]) -> list[str]:
+    """The `train.num_devices` override of `--devices`, 'all' resolved (empty without it).
+
+    'all' takes the most of JAX's devices that every config of the run (each sweep
+    variant) splits evenly: its sizes are loaded without the override to find it.
+    """
+    if args.devices is None:
+        return []
+    if args.devices != "all":
+        return [f"train.num_devices={args.devices}"]
+    import jax
+
+    from uavdef_jax.config import largest_device_count, load_config
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        if args.sweep is not None:
+            from uavdef_jax.experiments.sweep import load_sweep
+
+            configs = [v.config for v in load_sweep(args.sweep, overrides).variants]
+        else:
+            configs = [load_config(args.config or DEFAULT_CONFIG, overrides)]
+    return [f"train.num_devices={largest_device_count(configs, len(jax.devices()))}"]
 
 
 def _load_config_reporting_warnings(path: Path, overrides: list[str]):
@@ -113,9 +149,14 @@ def main(argv: list[str] | None = None) -> int:
 
     overrides = list(args.overrides)
     for flag, key in (("num_envs", "train.num_envs"), ("total_env_steps", "train.total_env_steps"),
-                      ("seed", "train.seed"), ("devices", "train.num_devices")):
+                      ("seed", "train.seed")):
         if getattr(args, flag) is not None:
             overrides.append(f"{key}={getattr(args, flag)}")
+    try:
+        overrides += _devices_override(args, overrides)
+    except ConfigError as error:
+        print(f"train.py: error: {error}", file=sys.stderr)
+        return 2
     if args.sweep is not None:
         if args.config is not None or args.seed is not None:
             print("train.py: error: --sweep takes its base config and seeds from the sweep "

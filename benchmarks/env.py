@@ -6,9 +6,11 @@ Every JAX measurement is one jitted `lax.scan` over `--steps` steps of `--num-en
 vmapped episodes, with random actions drawn inside the scan and every observation and
 reward summed into the carry (nothing can be dead-code-eliminated). The first call is
 reported as the compile time; the `--repeats` calls after it are timed, each continuing
-from the state the previous one returned. The NumPy reference runs the same loop in
-Python: a size whose one timed call is estimated (from a short probe) to exceed
-`NUMPY_BUDGET_S` is skipped, and the repeats are cut to what fits in that budget.
+from the state the previous one returned. At each num_envs every JAX rollout is compiled
+first and their timed calls then alternate, so that their ratios share the machine's
+noise. The NumPy reference runs the same loop in Python: a size whose one timed call
+is estimated (from a short probe) to exceed `NUMPY_BUDGET_S` is skipped, and the
+repeats are cut to what fits in that budget.
 Results go to a JSON file and to this script's own section of a Markdown file.
 """
 
@@ -43,7 +45,8 @@ from jax.sharding import PartitionSpec as P
 import uavdef_jax
 from uavdef_jax.reference import NumpyReferenceEnv, sample_reset_draws, sample_step_draws
 
-DEFAULTS = {"num_envs": [1, 64, 1024, 4096, 16384], "num_uavs": [5, 30], "steps": 100,
+# Swarm sizes up to 64 are benchmarks.scaling's (at 1024 envs); this one goes up to 65,536 envs.
+DEFAULTS = {"num_envs": [1, 64, 1024, 4096, 16384, 65536], "num_uavs": [5], "steps": 100,
             "repeats": 5}
 QUICK = {"num_envs": [4], "num_uavs": [5], "steps": 5, "repeats": 1}
 IMPLS = ("ours", "ours_sharded", "numpy", "simple_tag")
@@ -134,21 +137,26 @@ def make_rollout(step: Callable, sample_action: Callable, steps: int, jit: bool 
     return jax.jit(rollout) if jit else rollout
 
 
-def time_rollout(rollout: Callable, state: Any, repeats: int, prng_impl: str | None = None
-                 ) -> tuple[float, list[float], float]:
-    """Time the first call (compile + one run) and `repeats` further calls; return the checksum.
+class TimedRollout:
+    """A compiled rollout and the state it continues from; each `call` is one timed run.
 
-    The rollout's key is of `prng_impl` (None: JAX's default impl).
+    Built by its first call (trace + compile + one run, `compile_s`), with a key of
+    `prng_impl` (None: JAX's default impl). `times_s` collects the timed calls and
+    `checksum` is the last call's.
     """
-    start = time.perf_counter()
-    key, state, total = jax.block_until_ready(rollout(jax.random.key(1, impl=prng_impl), state))
-    compile_s = time.perf_counter() - start
-    times = []
-    for _ in range(repeats):
+
+    def __init__(self, rollout: Callable, state: Any, prng_impl: str | None = None):
         start = time.perf_counter()
-        key, state, total = jax.block_until_ready(rollout(key, state))
-        times.append(time.perf_counter() - start)
-    return compile_s, times, float(total)
+        self.key, self.state, total = jax.block_until_ready(
+            rollout(jax.random.key(1, impl=prng_impl), state))
+        self.compile_s = time.perf_counter() - start
+        self.rollout, self.times_s, self.checksum = rollout, [], float(total)
+
+    def call(self) -> None:
+        start = time.perf_counter()
+        self.key, self.state, total = jax.block_until_ready(self.rollout(self.key, self.state))
+        self.times_s.append(time.perf_counter() - start)
+        self.checksum = float(total)
 
 
 def result_row(impl: str, num_envs: int, num_uavs: int | None, num_agents: int, steps: int,
@@ -164,8 +172,12 @@ def result_row(impl: str, num_envs: int, num_uavs: int | None, num_agents: int, 
     return row
 
 
-def bench_ours(num_envs: int, num_uavs: int, steps: int, repeats: int,
-               prng_impl: str | None = None) -> Row:
+# A compiled rollout and the fields of its result row; or, where it cannot run, its row.
+Prepared = tuple[TimedRollout, Row]
+
+
+def prepare_ours(num_envs: int, num_uavs: int, steps: int,
+                 prng_impl: str | None = None) -> Prepared:
     """uavdef_jax: vmapped `env.step`, actions uniform in the action space, one device.
 
     Every key (reset, rollout, per-env step keys) is of `prng_impl` (None: JAX's default).
@@ -174,13 +186,13 @@ def bench_ours(num_envs: int, num_uavs: int, steps: int, repeats: int,
     rollout = make_rollout(*_ours_step_and_actions(env, params, num_envs), steps)
     reset = jax.jit(jax.vmap(env.reset, in_axes=(0, None)))
     _, state = reset(jax.random.split(jax.random.key(0, impl=prng_impl), num_envs), params)
-    compile_s, times, checksum = time_rollout(rollout, state, repeats, prng_impl)
-    return result_row("ours", num_envs, num_uavs, num_uavs, steps, compile_s=compile_s,
-                      times_s=times, checksum=checksum)
+    return (TimedRollout(rollout, state, prng_impl),
+            {"impl": "ours", "num_envs": num_envs, "num_uavs": num_uavs,
+             "num_agents": num_uavs, "steps": steps})
 
 
-def bench_ours_sharded(num_envs: int, num_uavs: int, steps: int, repeats: int,
-                       prng_impl: str | None = None) -> Row:
+def prepare_ours_sharded(num_envs: int, num_uavs: int, steps: int,
+                         prng_impl: str | None = None) -> Prepared | Row:
     """The same rollout with the envs split over every CPU device (one per core).
 
     Each device runs `num_envs / devices` envs with its own key stream; nothing is
@@ -211,9 +223,25 @@ def bench_ours_sharded(num_envs: int, num_uavs: int, steps: int, repeats: int,
     reset = jax.jit(jax.vmap(env.reset, in_axes=(0, None)),
                     out_shardings=NamedSharding(mesh, P("envs")))
     _, state = reset(jax.random.split(jax.random.key(0, impl=prng_impl), num_envs), params)
-    compile_s, times, checksum = time_rollout(rollout, state, repeats, prng_impl)
-    return result_row(impl, num_envs, num_uavs, num_uavs, steps, compile_s=compile_s,
-                      times_s=times, checksum=checksum, devices=len(devices))
+    return (TimedRollout(rollout, state, prng_impl),
+            {"impl": impl, "num_envs": num_envs, "num_uavs": num_uavs, "num_agents": num_uavs,
+             "steps": steps, "devices": len(devices)})
+
+
+def time_alternating(prepared: list[Prepared], repeats: int) -> list[Row]:
+    """`repeats` rounds of one timed call of each rollout in turn, so that they share the
+    machine's noise; their result rows."""
+    for _ in range(repeats):
+        for timed, _ in prepared:
+            timed.call()
+    return [result_row(**fields, compile_s=timed.compile_s, times_s=timed.times_s,
+                       checksum=timed.checksum) for timed, fields in prepared]
+
+
+def bench_ours(num_envs: int, num_uavs: int, steps: int, repeats: int,
+               prng_impl: str | None = None) -> Row:
+    """`prepare_ours`, timed on its own."""
+    return time_alternating([prepare_ours(num_envs, num_uavs, steps, prng_impl)], repeats)[0]
 
 
 def _ours_step_and_actions(env, params, num_envs: int) -> tuple[Callable, Callable]:
@@ -266,7 +294,7 @@ def bench_numpy(num_envs: int, num_uavs: int, steps: int, repeats: int) -> Row:
                       checksum=float(checksum))
 
 
-def bench_simple_tag(num_envs: int, steps: int, repeats: int) -> Row:
+def prepare_simple_tag(num_envs: int, steps: int) -> Prepared | Row:
     """JaxMARL MPE simple_tag (3 adversaries + 1 good agent), continuous actions."""
     try:
         import jaxmarl
@@ -288,15 +316,16 @@ def bench_simple_tag(num_envs: int, steps: int, repeats: int) -> Row:
         return obs, state, reward
 
     _, state = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.key(0), num_envs))
-    compile_s, times, checksum = time_rollout(make_rollout(step, sample_action, steps), state,
-                                              repeats)
-    return result_row("simple_tag", num_envs, None, env.num_agents, steps, compile_s=compile_s,
-                      times_s=times, checksum=checksum, jaxmarl_version=jaxmarl.__version__)
+    return (TimedRollout(make_rollout(step, sample_action, steps), state),
+            {"impl": "simple_tag", "num_envs": num_envs, "num_uavs": None,
+             "num_agents": env.num_agents, "steps": steps,
+             "jaxmarl_version": jaxmarl.__version__})
 
 
 def run_all(args: argparse.Namespace) -> list[Row]:
     """Every measurement of `args.impls`: simple_tag once per num_envs, the others per
-    (num_envs, num_uavs)."""
+    (num_envs, num_uavs). At each num_envs the JAX rollouts are compiled first, then
+    their timed calls alternate; the NumPy reference runs after them."""
     rows: list[Row] = []
 
     def record(row: Row) -> None:
@@ -304,15 +333,22 @@ def run_all(args: argparse.Namespace) -> list[Row]:
         print(describe(row), flush=True)
 
     for num_envs in args.num_envs:
+        candidates = []
         if "simple_tag" in args.impls:
-            record(bench_simple_tag(num_envs, args.steps, args.repeats))
+            candidates.append(prepare_simple_tag(num_envs, args.steps))
         for num_uavs in args.num_uavs:
-            record(bench_ours(num_envs, num_uavs, args.steps, args.repeats, args.prng_impl))
+            candidates.append(prepare_ours(num_envs, num_uavs, args.steps, args.prng_impl))
             if "ours_sharded" in args.impls and num_envs >= SHARDED_MIN_ENVS:
-                record(bench_ours_sharded(num_envs, num_uavs, args.steps, args.repeats,
-                                          args.prng_impl))
-            if "numpy" in args.impls:
-                record(bench_numpy(num_envs, num_uavs, args.steps, args.repeats))
+                candidates.append(prepare_ours_sharded(num_envs, num_uavs, args.steps,
+                                                       args.prng_impl))
+        prepared = [c for c in candidates if isinstance(c, tuple)]
+        for row in [c for c in candidates if not isinstance(c, tuple)]:
+            record(row)
+        for row in time_alternating(prepared, args.repeats):
+            record(row)
+        del prepared, candidates  # free this size's states before the next one
+        for num_uavs in args.num_uavs if "numpy" in args.impls else ():
+            record(bench_numpy(num_envs, num_uavs, args.steps, args.repeats))
     return rows
 
 
@@ -404,7 +440,8 @@ def markdown_section(report: dict[str, Any]) -> str:
         f"jitted, vmapped {config['steps']}-step `lax.scan` rollout with random actions drawn "
         "inside it and",
         f"every observation and reward consumed; {config['repeats']} timed calls follow the "
-        "first one (trace + compile + one run).",
+        "first one (trace + compile + one run). At each num_envs the timed calls of ours, "
+        "ours on all cores and simple_tag alternate.",
         "NumPy: the float64 reference `uavdef_jax/reference` in a Python loop, with fewer "
         f"calls where they would exceed {NUMPY_BUDGET_S:.0f} s.",
         f"simple_tag: JaxMARL `{TAG_ENV_ID}` (3 adversaries + 1 good agent, continuous "

@@ -3,8 +3,8 @@
 Run from the repository root: `python -m benchmarks.env_breakdown [--num-envs N]
 [--num-uavs N] [--steps N] [--repeats N]`. Every variant is the jitted random-action
 `lax.scan` of `benchmarks.env` on one device; the differences between variants (run
-in one process, best of the timed calls) estimate the cost of each part. Writes
-`benchmarks/results/env_breakdown.json` and its own section of BENCHMARKS.md.
+in one process, their timed calls alternating, best of them) estimate the cost of each
+part. Writes `benchmarks/results/env_breakdown.json` and its own section of BENCHMARKS.md.
 """
 
 from __future__ import annotations
@@ -19,11 +19,11 @@ import jax.numpy as jnp
 
 import uavdef_jax
 from benchmarks.env import (
+    TimedRollout,
     _positive_int,
     _rate,
     machine_info,
     make_rollout,
-    time_rollout,
     write_report,
 )
 from uavdef_jax.env.draws import sample_step_draws
@@ -73,10 +73,14 @@ def measure(num_envs: int, num_uavs: int, steps: int, repeats: int) -> list[dict
 
     _, state = jax.jit(jax.vmap(env.reset, in_axes=(0, None)))(
         jax.random.split(jax.random.key(0), num_envs), params)
+    timed = {name: TimedRollout(make_rollout(step, sample_action, steps), state)
+             for name, step in variants(env, params, num_envs).items()}
+    for _ in range(repeats):  # the variants' calls alternate: they share the machine's noise
+        for rollout in timed.values():
+            rollout.call()
     rows = []
-    for name, step in variants(env, params, num_envs).items():
-        _, times, _ = time_rollout(make_rollout(step, sample_action, steps), state, repeats)
-        ms_per_step = min(times) / steps * 1e3
+    for name, rollout in timed.items():
+        ms_per_step = min(rollout.times_s) / steps * 1e3
         rows.append({"variant": name, "ms_per_step": ms_per_step,
                      "agent_steps_per_s": num_envs * num_uavs / (ms_per_step / 1e3)})
         print(f"{name:<34} {ms_per_step:7.2f} ms/step", flush=True)
@@ -96,7 +100,8 @@ def markdown_section(report: dict) -> str:
         "",
         f"{config['num_envs']} envs x {config['num_uavs']} UAVs, one device; each variant is "
         "the `benchmarks.env` rollout with parts of the step removed (best of "
-        f"{config['repeats']} calls of {config['steps']} steps).",
+        f"{config['repeats']} calls of {config['steps']} steps, the variants' calls "
+        "alternating).",
         "",
         "| variant | ms per step | share of env.step | agent-steps/s |",
         "|---|---:|---:|---:|",

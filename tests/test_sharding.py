@@ -22,7 +22,7 @@ from jax.sharding import PartitionSpec as P
 
 import train
 from uavdef_jax.agents import Transition, make_ddpg
-from uavdef_jax.config import AgentConfig, ConfigError, config_from_dict
+from uavdef_jax.config import AgentConfig, ConfigError, config_from_dict, largest_device_count
 from uavdef_jax.devices import DATA_AXIS, device_mesh
 from uavdef_jax.training.metrics import TIMING_COLUMNS
 from uavdef_jax.training.program import make_train
@@ -119,6 +119,25 @@ def test_more_devices_than_jax_sees_is_a_clear_error(tmp_path, capsys):
     assert f"train.num_devices=4 is invalid: JAX sees {len(jax.devices())}" in \
         capsys.readouterr().err
     assert not (tmp_path / "run" / "checkpoints").exists()
+
+
+def test_devices_all_takes_the_most_devices_that_the_sizes_divide():
+    eight, six = _config(1), _config(1, num_envs=6, total_env_steps=6 * 60)
+    assert largest_device_count([eight], 2) == 2
+    assert largest_device_count([eight], 7) == 4  # 8 envs, capacity 4096, batch 32
+    assert largest_device_count([eight, six], 8) == 2  # every config of a sweep must fit
+    flags = TINY_CLI[:-2] + ["--devices", "all"]
+    assert train._devices_override(train.parse_args(flags), []) == [
+        f"train.num_devices={min(len(jax.devices()), 8)}"]
+    odd = train.parse_args(flags + ["--num-envs", "9"])
+    assert train._devices_override(odd, ["train.num_envs=9"]) == ["train.num_devices=1"]
+
+
+def test_devices_that_are_neither_a_number_nor_all_are_refused(capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        train.parse_args(["--devices", "both"])
+    assert exit_info.value.code == 2
+    assert "'both' is neither a whole number nor 'all'" in capsys.readouterr().err
 
 
 def _rows(run_dir):

@@ -456,18 +456,36 @@ def _check_consistency(config: Config) -> Config:
     return config
 
 
-def _check_divisible_by_devices(config: Config) -> None:
-    """Every per-device share of a sharded run must be whole."""
-    devices = config.train.num_devices
+def _device_shares(config: Config) -> dict[str, int]:
+    """The sizes a sharded run splits evenly over its devices, by config name."""
     shares = {"train.num_envs": config.train.num_envs, "replay.capacity": config.replay.capacity,
               "replay.batch_size": config.replay.batch_size}
     if config.replay.staging:
         shares["the transitions kept by the staging filter per iteration"] = (
             config.transitions_added_per_iteration)
-    for name, value in shares.items():
+    return shares
+
+
+def _check_divisible_by_devices(config: Config) -> None:
+    """Every per-device share of a sharded run must be whole."""
+    devices = config.train.num_devices
+    for name, value in _device_shares(config).items():
         if value % devices:
             raise ConfigError(f"train.num_devices={devices} is invalid: {name}={value} is not "
                               f"a multiple of it (every device holds an equal share)")
+
+
+def largest_device_count(configs: Sequence[Config], available: int) -> int:
+    """The most devices, at most `available`, that every config's shares divide evenly.
+
+    What `train.py --devices all` trains on: e.g. 2 for the default config on a 2-core
+    CPU, 1 where num_envs is odd.
+    """
+    if available < 1:
+        raise ValueError(f"available={available} devices: need at least 1")
+    return next(count for count in range(available, 0, -1)
+                if all(value % count == 0 for config in configs
+                       for value in _device_shares(config).values()))
 
 
 def learning_budget_problems(config: Config) -> list[str]:

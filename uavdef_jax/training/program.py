@@ -407,11 +407,17 @@ class Trainer:
         }
 
     def greedy_outcomes(self, actor_params, key: jax.Array, num_episodes: int):
-        """Outcome codes [num_episodes] of noise-free episodes of the actor (one per slot)."""
+        """Outcome codes [num_episodes] of noise-free episodes of the actor (one per slot).
+
+        A sharded run splits the episodes over its devices when they divide evenly
+        (the outcomes are those of one device).
+        """
         def act(_, obs):
             return self.agent.act(actor_params, obs)
 
-        return play_first_episodes(self.env, act, self.env_params, key, num_episodes)[0]
+        split = self.num_shards > 1 and num_episodes % self.num_shards == 0
+        mesh = device_mesh(self.num_shards) if split else None
+        return play_first_episodes(self.env, act, self.env_params, key, num_episodes, mesh)[0]
 
     def run_iterations(self, state: TrainState, num_iterations: int,
                        first_iteration: jax.Array | int = 0):
