@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+import time
 import warnings
 from pathlib import Path
 
@@ -122,13 +123,16 @@ def _run_sweep(args: argparse.Namespace, overrides: list[str]) -> int:
         sweep = load_sweep(args.sweep, overrides, seeds=args.seeds)
         out = args.run_dir or Path("runs") / sweep.name
         timings = train_sweep(sweep, out, resume=args.resume, progress=not args.no_progress)
+        summary_start = time.perf_counter()
         rows = summarize_sweep(sweep, out)
+        summary_s = time.perf_counter() - summary_start
     except (ConfigError, CheckpointError, RunDirError, DeviceError) as error:
         print(f"train.py: error: {error}", file=sys.stderr)
         return 2
     for timing in timings:
         print(f"group {timing['group']}: {timing['members']} members in one program, "
               f"{timing['seconds']:.0f} s")
+    print(f"summary: {len(sweep.variants)} variants evaluated in {summary_s:.0f} s")
     print(format_summary_table(rows))
     print(f"sweep dir: {out} (summary.csv, summary.json, summary.png)")
     return 0

@@ -178,6 +178,48 @@ TINY = ["agent.actor_hidden=[16]", "agent.critic_hidden=[16]", "replay.batch_siz
         "replay.capacity=1024"]
 
 
+def test_ablations_benchmark_trains_the_sweep_then_each_variant_alone(tmp_path, monkeypatch):
+    import yaml
+
+    from benchmarks import ablations
+    from uavdef_jax.config import load_config
+
+    base = {"agent": {"critic_output": "linear"}, "replay": {"batch_size": 32},
+            "train": {"num_envs": 8, "warmup_env_steps": 80}}
+    (tmp_path / "base.yaml").write_text(yaml.safe_dump(base))
+    sweep_file = tmp_path / "study.yaml"
+    sweep_file.write_text(yaml.safe_dump({"base": "base.yaml", "seeds": [0], "variants": {
+        "base": [], "tanh": ["agent.critic_output=tanh"]}}))
+    commands = []
+
+    def fake_run(command):  # what train.py prints, and a wall-clock, without training
+        commands.append(command)
+        if "--sweep" in command:
+            return ("group 0: 2 members in one program, 30 s\n"
+                    "group 1: 2 members in one program, 20 s\n"
+                    "summary: 2 variants evaluated in 7 s\n"), 60.0
+        return "", 40.0
+
+    monkeypatch.setattr(ablations, "_run", fake_run)
+    out, markdown = tmp_path / "ablations.json", tmp_path / "BENCHMARKS.md"
+    assert ablations.main(["--sweep", str(sweep_file), "--seeds", "0", "1", "--set",
+                           "train.total_env_steps=800", "--work-dir", str(tmp_path / "work"),
+                           "--out", str(out), "--markdown", str(markdown)]) == 0
+    sweep_command, *alone = commands
+    assert sweep_command[sweep_command.index("--sweep") + 1] == str(sweep_file)
+    assert "train.total_env_steps=800" in sweep_command and "--seeds" in sweep_command
+    assert len(alone) == 2 and all(c[c.index("--seeds") + 1:][:2] == ["0", "1"] for c in alone)
+    configs = [load_config(c[c.index("--config") + 1]) for c in alone]
+    assert [c.agent.critic_output for c in configs] == ["linear", "tanh"]
+    assert all(c.train.total_env_steps == 800 and c.train.num_envs == 8 for c in configs)
+    report = json.loads(out.read_text())
+    assert report["one_sweep"]["training_s"] == 53.0 and report["one_after_another_s"] == 80.0
+    assert report["speedup"] == pytest.approx(80 / 53)
+    assert report["config"]["groups"] == 2
+    text = markdown.read_text()
+    assert "| one sweep | 2 | 53 | 1.51x |" in text and "7 s more" in text
+
+
 def test_flops_benchmark_counts_by_hand_and_with_xla(tmp_path):
     from benchmarks import flops
 

@@ -11,12 +11,12 @@ import pytest
 import yaml
 
 import train
+from benchmarks.ablations import GROUP_LINE, SUMMARY_LINE
 from uavdef_jax.config import load_config
 from uavdef_jax.experiments.sweep import (
     SweepError,
     group_members,
     load_sweep,
-    summarize_sweep,
     train_sweep,
 )
 from uavdef_jax.training.runner import RunDirError, run_training
@@ -44,14 +44,18 @@ def _metrics(path: Path) -> list[dict[str, float]]:
 
 
 @pytest.mark.filterwarnings("ignore::uavdef_jax.config.LearningBudgetWarning")
-def test_a_two_by_two_sweep_equals_the_four_runs_one_by_one(tmp_path):
+def test_a_two_by_two_sweep_equals_the_four_runs_one_by_one(tmp_path, capsys):
     path = _write_sweep(tmp_path, seeds=[0, 1], eval_episodes=32,
                         grid={"agent.actor_lr": [1e-4, 1e-3], "replay.alpha": [0.6]})
     sweep = load_sweep(path)
     members = sweep.members(tmp_path / "sweep")
     assert len(members) == 4 and len(group_members(members)) == 1
-    timings = train_sweep(sweep, tmp_path / "sweep", progress=False)
-    assert [t["members"] for t in timings] == [4]
+    assert train.main(["--sweep", str(path), "--run-dir", str(tmp_path / "sweep"),
+                       "--no-progress"]) == 0
+    # The lines benchmarks.ablations reads: one group of 4 members, then the summary's time.
+    printed = capsys.readouterr().out
+    assert [(g, m) for g, m, _ in GROUP_LINE.findall(printed)] == [("0", "4")]
+    assert SUMMARY_LINE.search(printed)
     for member in members:
         alone = tmp_path / "alone" / member.run_dir.parent.name / member.run_dir.name
         run_training(member.config, alone, progress=False)
@@ -61,11 +65,10 @@ def test_a_two_by_two_sweep_equals_the_four_runs_one_by_one(tmp_path):
             for name in b:
                 np.testing.assert_allclose(a[name], b[name], rtol=1e-4, atol=1e-6,
                                            err_msg=f"{member.run_dir} {name}")
-    rows = summarize_sweep(sweep, tmp_path / "sweep")
-    assert [row["rank"] for row in rows] == [1, 2]
-    assert rows[0]["mean_success"] >= rows[1]["mean_success"]
     with open(tmp_path / "sweep" / "summary.csv") as handle:
         table = list(csv.DictReader(handle))
+    assert [row["rank"] for row in table] == ["1", "2"]
+    assert float(table[0]["mean_success"]) >= float(table[1]["mean_success"])
     assert {row["variant"] for row in table} == {"actor_lr=0.0001_alpha=0.6",
                                                  "actor_lr=0.001_alpha=0.6"}
     assert table[0]["agent.actor_lr"] in ("0.0001", "0.001")
