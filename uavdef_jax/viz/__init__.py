@@ -10,10 +10,11 @@ from uavdef_jax.viz.results import (
     seed_band,
     time_to_threshold,
 )
-from uavdef_jax.viz.trajectory import plot_trajectory
+from uavdef_jax.viz.trajectory import draw_trajectory, plot_trajectory, trajectory_image
 
 __all__ = [
     "animate_trajectory",
+    "draw_trajectory",
     "plot_episode_reward",
     "plot_layer_stats",
     "plot_sample_efficiency",
@@ -22,4 +23,5 @@ __all__ = [
     "plot_trajectory",
     "seed_band",
     "time_to_threshold",
+    "trajectory_image",
 ]

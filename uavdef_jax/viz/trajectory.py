@@ -1,26 +1,36 @@
-"""Draw one recorded episode: field, target and enemy paths, UAV tracks, attack circles."""
+"""Draw one recorded episode: field, target and enemy paths, UAV tracks, attack circles.
+
+Drawn on the Agg canvas without pyplot, so importing this module leaves the user's
+matplotlib backend and open figures alone.
+"""
 
 from __future__ import annotations
 
 from pathlib import Path
 
 import matplotlib
+import numpy as np
+from matplotlib.axes import Axes
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+from matplotlib.patches import Circle, Rectangle
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-from matplotlib.patches import Circle, Rectangle  # noqa: E402
-
-from uavdef_jax.env.reward import OUTCOME_NAMES  # noqa: E402
-from uavdef_jax.evaluation.rollouts import Trajectory  # noqa: E402
-from uavdef_jax.evaluation.stats import GUIDANCE_NAMES  # noqa: E402
+from uavdef_jax.env.reward import OUTCOME_NAMES
+from uavdef_jax.evaluation.rollouts import Trajectory
+from uavdef_jax.evaluation.stats import GUIDANCE_NAMES
 
 
-def plot_trajectory(trajectory: Trajectory, path: str | Path, title: str = "") -> Path:
-    """Save a top-down picture of `trajectory` to `path` (PNG or any matplotlib format)."""
-    fig, ax = plt.subplots(figsize=(6.4, 6.4))
+def draw_trajectory(ax: Axes, trajectory: Trajectory, title: str = "") -> None:
+    """Draw `trajectory` top-down on `ax`, its last frame marked (an unfinished one too).
+
+    The field's border, each UAV's track from its start (dot) with its shots (x)
+    and its attack circle at its last position, the enemy's path (red, star at
+    its last position) and the target's (blue, square); the title gives the
+    outcome so far, the number of steps and the guidance law.
+    """
     size = trajectory.field_size
     ax.add_patch(Rectangle((0, 0), size, size, fill=False, lw=2, color="black"))
-    colors = plt.cm.viridis_r
+    colors = matplotlib.colormaps["viridis_r"]
     num_uavs = trajectory.uav_pos.shape[1]
     for i in range(num_uavs):
         track = trajectory.uav_pos[:, i]
@@ -45,8 +55,25 @@ def plot_trajectory(trajectory: Trajectory, path: str | Path, title: str = "") -
     ax.set_ylim(-2, size + 2)
     ax.set_aspect("equal")
     ax.legend(loc="upper left", fontsize=8)
+
+
+def plot_trajectory(trajectory: Trajectory, path: str | Path, title: str = "") -> Path:
+    """Save a top-down picture of `trajectory` to `path` (PNG or any matplotlib format)."""
+    fig = Figure(figsize=(6.4, 6.4))
+    FigureCanvasAgg(fig)
+    draw_trajectory(fig.add_subplot(), trajectory, title)
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110, bbox_inches="tight")
-    plt.close(fig)
     return path
+
+
+def trajectory_image(trajectory: Trajectory, size_px: int = 480, title: str = "") -> np.ndarray:
+    """The picture of `plot_trajectory` as an RGB array, uint8 [size_px, size_px, 3]."""
+    dpi = 80
+    fig = Figure(figsize=(size_px / dpi, size_px / dpi), dpi=dpi)
+    canvas = FigureCanvasAgg(fig)
+    fig.subplots_adjust(left=0.08, right=0.98, bottom=0.06, top=0.93)
+    draw_trajectory(fig.add_subplot(), trajectory, title)
+    canvas.draw()
+    return np.array(canvas.buffer_rgba())[..., :3]
