@@ -19,7 +19,6 @@ from __future__ import annotations
 import argparse
 import re
 import shlex
-import shutil
 import subprocess
 import sys
 import time
@@ -31,7 +30,7 @@ import yaml
 
 from benchmarks.env import machine_info, machine_line, write_report
 from uavdef_jax.config import LearningBudgetWarning, config_to_dict
-from uavdef_jax.experiments.sweep import group_members, load_sweep
+from uavdef_jax.experiments.sweep import load_sweep
 
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_SWEEP = ROOT / "configs" / "sweeps" / "ablations.yaml"
@@ -54,7 +53,7 @@ def parse_args(argv: list[str]) -> argparse.Namespace:
                         metavar="SECTION.KEY=VALUE",
                         help="overrides of every variant (default: a short budget, %(default)s)")
     parser.add_argument("--work-dir", type=Path, default=Path("runs/bench-ablations"),
-                        help="where both ways train (emptied first)")
+                        help="where both ways train (must be empty or absent)")
     parser.add_argument("--out", type=Path, default=Path("benchmarks/results/ablations.json"))
     parser.add_argument("--markdown", type=Path, default=Path("BENCHMARKS.md"))
     return parser.parse_args(argv)
@@ -110,8 +109,9 @@ def measure(args: argparse.Namespace) -> dict[str, Any]:
         warnings.simplefilter("ignore", LearningBudgetWarning)
         sweep = load_sweep(args.sweep, args.overrides, seeds=args.seeds)
     seeds = list(sweep.seeds)
-    if args.work_dir.exists():
-        shutil.rmtree(args.work_dir)
+    if args.work_dir.exists() and any(args.work_dir.iterdir()):
+        raise SystemExit(f"--work-dir {str(args.work_dir)!r} already holds files; remove it "
+                         f"or choose another (nothing was deleted)")
     together = as_one_sweep(args, seeds)
     apart = one_after_another(args, sweep, seeds)
     apart_s = sum(row["wall_s"] for row in apart)
@@ -120,7 +120,7 @@ def measure(args: argparse.Namespace) -> dict[str, Any]:
           f"{len(apart)} runs", flush=True)
     return {"config": {"sweep": str(args.sweep), "overrides": args.overrides, "seeds": seeds,
                        "variants": len(sweep.variants), "eval_episodes": sweep.eval_episodes,
-                       "groups": len(group_members(sweep.members(args.work_dir)))},
+                       "groups": len(together["groups"])},
             "one_sweep": together, "one_after_another": apart,
             "one_after_another_s": apart_s,
             "speedup": apart_s / together["training_s"]}

@@ -228,12 +228,17 @@ def prepare_ours_sharded(num_envs: int, num_uavs: int, steps: int,
              "steps": steps, "devices": len(devices)})
 
 
-def time_alternating(prepared: list[Prepared], repeats: int) -> list[Row]:
+def call_alternating(rollouts: list[TimedRollout], repeats: int) -> None:
     """`repeats` rounds of one timed call of each rollout in turn, so that they share the
-    machine's noise; their result rows."""
+    machine's noise."""
     for _ in range(repeats):
-        for timed, _ in prepared:
-            timed.call()
+        for rollout in rollouts:
+            rollout.call()
+
+
+def time_alternating(prepared: list[Prepared], repeats: int) -> list[Row]:
+    """`call_alternating` over the prepared rollouts; their result rows."""
+    call_alternating([timed for timed, _ in prepared], repeats)
     return [result_row(**fields, compile_s=timed.compile_s, times_s=timed.times_s,
                        checksum=timed.checksum) for timed, fields in prepared]
 

@@ -22,6 +22,7 @@ from benchmarks.env import (
     TimedRollout,
     _positive_int,
     _rate,
+    call_alternating,
     machine_info,
     make_rollout,
     write_report,
@@ -75,9 +76,7 @@ def measure(num_envs: int, num_uavs: int, steps: int, repeats: int) -> list[dict
         jax.random.split(jax.random.key(0), num_envs), params)
     timed = {name: TimedRollout(make_rollout(step, sample_action, steps), state)
              for name, step in variants(env, params, num_envs).items()}
-    for _ in range(repeats):  # the variants' calls alternate: they share the machine's noise
-        for rollout in timed.values():
-            rollout.call()
+    call_alternating(list(timed.values()), repeats)
     rows = []
     for name, rollout in timed.items():
         ms_per_step = min(rollout.times_s) / steps * 1e3

@@ -202,9 +202,9 @@ def test_ablations_benchmark_trains_the_sweep_then_each_variant_alone(tmp_path, 
 
     monkeypatch.setattr(ablations, "_run", fake_run)
     out, markdown = tmp_path / "ablations.json", tmp_path / "BENCHMARKS.md"
-    assert ablations.main(["--sweep", str(sweep_file), "--seeds", "0", "1", "--set",
-                           "train.total_env_steps=800", "--work-dir", str(tmp_path / "work"),
-                           "--out", str(out), "--markdown", str(markdown)]) == 0
+    argv = ["--sweep", str(sweep_file), "--seeds", "0", "1", "--set", "train.total_env_steps=800",
+            "--work-dir", str(tmp_path / "work"), "--out", str(out), "--markdown", str(markdown)]
+    assert ablations.main(argv) == 0
     sweep_command, *alone = commands
     assert sweep_command[sweep_command.index("--sweep") + 1] == str(sweep_file)
     assert "train.total_env_steps=800" in sweep_command and "--seeds" in sweep_command
@@ -218,6 +218,9 @@ def test_ablations_benchmark_trains_the_sweep_then_each_variant_alone(tmp_path, 
     assert report["config"]["groups"] == 2
     text = markdown.read_text()
     assert "| one sweep | 2 | 53 | 1.51x |" in text and "7 s more" in text
+    with pytest.raises(SystemExit, match="already holds files"):  # nothing is deleted
+        ablations.main(argv)
+    assert len(list((tmp_path / "work" / "configs").iterdir())) == 2
 
 
 def test_flops_benchmark_counts_by_hand_and_with_xla(tmp_path):

@@ -11,7 +11,7 @@ from typing import Any
 
 import numpy as np
 
-from uavdef_jax.env.params import EnvParams
+from uavdef_jax.env.spaces import Box
 
 ACTION_SIZE = 2  # (a_par, a_perp) in units/s^2
 
@@ -21,16 +21,10 @@ def agent_names(num_uavs: int) -> list[str]:
     return [f"uav_{i}" for i in range(num_uavs)]
 
 
-def agent_action_bounds(params: EnvParams) -> tuple[np.ndarray, np.ndarray]:
-    """(low, high), float32 [2] each: one UAV's (a_par, a_perp) bounds in units/s^2."""
-    high = np.array([params.accel_tangential_max, params.accel_normal_max], np.float32)
-    return -high, high
-
-
-def agent_observation_bounds(params: EnvParams) -> tuple[np.ndarray, np.ndarray]:
-    """(low, high), float32 [D] each, D = ``params.observation_dim``: unbounded."""
-    shape = (params.observation_dim,)
-    return np.full(shape, -np.inf, np.float32), np.full(shape, np.inf, np.float32)
+def agent_bounds(space: Box) -> tuple[np.ndarray, np.ndarray]:
+    """(low, high), float32, of one UAV: row 0 of a native [N, ...] space of the env
+    (`env.observation_space(params)`: [D], unbounded; `env.action_space(params)`: [2])."""
+    return np.asarray(space.low[0], np.float32), np.asarray(space.high[0], np.float32)
 
 
 def check_actions(actions: Any, agents: Sequence[str]) -> None:

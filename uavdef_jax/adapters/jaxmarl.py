@@ -37,9 +37,8 @@ import numpy as np
 
 from uavdef_jax.adapters.agents import (
     ACTION_SIZE,
-    agent_action_bounds,
+    agent_bounds,
     agent_names,
-    agent_observation_bounds,
     agent_span,
     check_actions,
 )
@@ -66,8 +65,8 @@ class JaxMARLEnv:
         self._env, self.params = make(num_uavs, **param_overrides)
         self.num_agents = num_uavs
         self.agents = agent_names(num_uavs)
-        obs_low, obs_high = agent_observation_bounds(self.params)
-        act_low, act_high = agent_action_bounds(self.params)
+        obs_low, obs_high = agent_bounds(self._env.observation_space(self.params))
+        act_low, act_high = agent_bounds(self._env.action_space(self.params))
         observation_space = Box(obs_low, obs_high, obs_low.shape, np.dtype(np.float32))
         action_space = Box(act_low, act_high, (ACTION_SIZE,), np.dtype(np.float32))
         self.observation_spaces = dict.fromkeys(self.agents, observation_space)

@@ -33,9 +33,8 @@ import jax
 import numpy as np
 
 from uavdef_jax.adapters.agents import (
-    agent_action_bounds,
+    agent_bounds,
     agent_names,
-    agent_observation_bounds,
     agent_span,
     check_actions,
 )
@@ -86,15 +85,16 @@ class UAVDefenseParallelEnv(ParallelEnv):
         if render_mode is not None and render_mode not in RENDER_MODES:
             raise ValueError(f"render_mode={render_mode!r} is invalid: allowed None or one of "
                              f"{RENDER_MODES}")
-        _, self.params = make(num_uavs, **param_overrides)
+        env, self.params = make(num_uavs, **param_overrides)
         self.render_mode = render_mode
         self.possible_agents = agent_names(num_uavs)
         self.agents: list[str] = []
-        self._observation_spaces = {agent: gymnasium.spaces.Box(*agent_observation_bounds(
-            self.params), dtype=np.float32) for agent in self.possible_agents}
-        self._action_spaces = {agent: gymnasium.spaces.Box(*agent_action_bounds(self.params),
-                                                           dtype=np.float32)
-                               for agent in self.possible_agents}
+        self._observation_spaces = {agent: gymnasium.spaces.Box(
+            *agent_bounds(env.observation_space(self.params)), dtype=np.float32)
+            for agent in self.possible_agents}
+        self._action_spaces = {agent: gymnasium.spaces.Box(
+            *agent_bounds(env.action_space(self.params)), dtype=np.float32)
+            for agent in self.possible_agents}
         self._key: jax.Array | None = None
         self._state: EnvState | None = None
         self._frames: list[dict[str, np.ndarray]] = []
