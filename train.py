@@ -134,7 +134,7 @@ def _run_sweep(args: argparse.Namespace, overrides: list[str]) -> int:
               f"{timing['seconds']:.0f} s")
     print(f"summary: {len(sweep.variants)} variants evaluated in {summary_s:.0f} s")
     print(format_summary_table(rows))
-    print(f"sweep dir: {out} (summary.csv, summary.json, summary.png)")
+    print(f"sweep dir: {out} (summary.csv, summary.json, summary.png; {_disk_use(out)})")
     return 0
 
 
@@ -193,8 +193,17 @@ def main(argv: list[str] | None = None) -> int:
               f"{row['return_mean']:.1f}")
     if not rows:
         print("the run was already complete; nothing to train")
-    print(f"run dir: {result.run_dir}")
+    print(f"run dir: {result.run_dir} ({_disk_use(result.run_dir)})")
     return 0
+
+
+def _disk_use(run_dir: Path) -> str:
+    """``N MB on disk, checkpoints M MB``: what a run (or a sweep) dir holds."""
+    from uavdef_jax.training.checkpoint import CHECKPOINT_DIR, disk_bytes
+    from uavdef_jax.training.runner import format_bytes
+
+    checkpoints = sum(disk_bytes(path) for path in run_dir.rglob(CHECKPOINT_DIR))
+    return f"{format_bytes(disk_bytes(run_dir))} on disk, checkpoints {format_bytes(checkpoints)}"
 
 
 if __name__ == "__main__":

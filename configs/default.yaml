@@ -77,6 +77,7 @@ train:
   warmup_env_steps: 245760
   num_chunks: 20
   checkpoint_every_chunks: 10
+  keep_checkpoints: 2  # each holds the replay buffer: 91.5 MB on disk (docs/reliability.md)
   seed: 0
   eval_episodes: 2048
   greedy_eval_episodes: 4096

@@ -1,48 +1,21 @@
-"""`train.py`: run dirs, checkpoints, resume after a hard kill, and bad input."""
+"""`train.py`: run dirs, checkpoints, resume, and bad input (faults: test_faults.py)."""
 
 from __future__ import annotations
 
 import contextlib
-import csv
 import io
 import os
 import shutil
-import signal
 import subprocess
 import sys
-import time
-from pathlib import Path
 
 import pytest
+from tiny_runs import ROOT, learning_columns, metrics_rows, tiny_args
 
 import train
 from uavdef_jax.training.checkpoint import read_meta, resolve_checkpoint
-from uavdef_jax.training.metrics import TIMING_COLUMNS
 
-ROOT = Path(__file__).resolve().parents[1]
-TINY = [
-    "--config", str(ROOT / "configs" / "paper.yaml"), "--num-envs", "8", "--no-progress",
-    "--set", "agent.actor_hidden=[32, 32]", "--set", "agent.critic_hidden=[32, 32]",
-    "--set", "replay.capacity=8192", "--set", "replay.batch_size=32",
-    "--set", "train.warmup_env_steps=160",
-]
-
-
-def _tiny(run_dir, chunks=4, iterations_per_chunk=25, every=2):
-    return TINY + [
-        "--run-dir", str(run_dir), "--total-env-steps", str(8 * chunks * iterations_per_chunk),
-        "--set", f"train.num_chunks={chunks}",
-        "--set", f"train.checkpoint_every_chunks={every}",
-    ]
-
-
-def _rows(run_dir):
-    with (run_dir / "metrics.csv").open(newline="") as file:
-        return list(csv.DictReader(file))
-
-
-def _learning_columns(rows):
-    return [{k: v for k, v in row.items() if k not in TIMING_COLUMNS} for row in rows]
+_tiny, _rows, _learning_columns = tiny_args, metrics_rows, learning_columns
 
 
 @pytest.fixture(scope="module")
@@ -105,7 +78,7 @@ def test_a_run_with_the_new_learner_options_resumes_exactly(tmp_path):
                "--set", "agent.noise_final_fraction=0.5", "--set", "agent.noise_sigma_min=0.1"]
     whole, split = tmp_path / "whole", tmp_path / "split"
     assert train.main(_tiny(whole, chunks=4, every=2) + options) == 0
-    assert train.main(_tiny(split, chunks=4, every=2) + options) == 0
+    shutil.copytree(whole, split)
     shutil.rmtree(split / "checkpoints" / "4")  # as if killed after chunk 2's checkpoint
     assert train.main(_tiny(split, chunks=4, every=2) + options + ["--resume"]) == 0
     assert _learning_columns(_rows(split)) == _learning_columns(_rows(whole))
@@ -123,30 +96,6 @@ def test_same_seed_same_metrics_and_other_seed_differs(finished_run, tmp_path):
     reference = _learning_columns(_rows(finished_run))
     assert _learning_columns(_rows(tmp_path / "again")) == reference
     assert _learning_columns(_rows(tmp_path / "seed1")) != reference
-
-
-def _commited(run_dir, step):
-    return (run_dir / "checkpoints" / str(step) / "commit_success.txt").exists() or (
-        (run_dir / "checkpoints" / str(step) / "_CHECKPOINT_METADATA").exists()
-        and not any((run_dir / "checkpoints").glob(f"{step}.orbax-checkpoint-tmp*")))
-
-
-def test_resume_after_a_hard_kill_reproduces_the_uninterrupted_metrics(tmp_path):
-    args = dict(chunks=6, iterations_per_chunk=150, every=2)
-    uninterrupted, killed = tmp_path / "whole", tmp_path / "killed"
-    assert train.main(_tiny(uninterrupted, **args)) == 0
-    process = subprocess.Popen([sys.executable, str(ROOT / "train.py"), *_tiny(killed, **args)],
-                               cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    deadline = time.monotonic() + 300
-    while not _commited(killed, 2) and process.poll() is None and time.monotonic() < deadline:
-        time.sleep(0.01)
-    process.send_signal(signal.SIGKILL)
-    process.wait()
-    assert process.returncode == -signal.SIGKILL, "the run ended before it could be killed"
-    rows_at_kill = len(_rows(killed))
-    assert 2 <= rows_at_kill < 6
-    assert train.main(_tiny(killed, **args) + ["--resume"]) == 0
-    assert _learning_columns(_rows(killed)) == _learning_columns(_rows(uninterrupted))
 
 
 def test_an_existing_run_is_never_overwritten(finished_run, capsys):
@@ -171,10 +120,9 @@ def test_partial_or_missing_checkpoints_give_clear_errors(finished_run, tmp_path
     assert train.main(_tiny(run_dir) + ["--resume"]) == 2
     err = capsys.readouterr().err
     assert "partial" in err and "state" in err
-    shutil.rmtree(run_dir / "checkpoints")
-    assert train.main(_tiny(run_dir) + ["--resume"]) == 2
-    assert "no complete checkpoint" in capsys.readouterr().err
-    assert (run_dir / "metrics.csv").exists()
+    shutil.rmtree(run_dir / "checkpoints")  # as if killed before the first checkpoint
+    assert train.main(_tiny(run_dir) + ["--resume"]) == 0
+    assert _learning_columns(_rows(run_dir)) == _learning_columns(_rows(finished_run))
 
 
 def test_corrupt_checkpoint_data_gives_a_clear_error(finished_run, tmp_path, capsys):
@@ -184,12 +132,14 @@ def test_corrupt_checkpoint_data_gives_a_clear_error(finished_run, tmp_path, cap
         if path.is_file() and path.stat().st_size > 0:
             path.write_bytes(b"garbage")
     assert train.main(_tiny(run_dir) + ["--resume"]) == 2
-    assert "checkpoint" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert f"cannot restore 'state' from checkpoint '{run_dir / 'checkpoints' / '4'}'" in err
 
 
 @pytest.mark.parametrize(("extra", "named"), [
     (["--set", "agent.gama=0.9"], "agent.gama"),
     (["--set", "replay.batch_size=0"], "replay.batch_size"),
+    (["--set", "train.keep_checkpoints=0"], "train.keep_checkpoints=0 is invalid: must be > 0"),
     (["--num-envs", "0"], "train.num_envs"),
     (["--set", "env.params.attack_radius=9"], "attack_radius"),
     (["--config", "no/such/file.yaml"], "cannot read"),
@@ -255,19 +205,6 @@ def test_seeds_train_in_one_program_and_each_writes_a_complete_run(finished_run,
     assert (sweep / "seed_1" / "metrics.csv").read_text() == before
 
 
-def test_seed_sweep_resumes_from_its_checkpoints(tmp_path):
-    whole, split = tmp_path / "whole", tmp_path / "split"
-    seeds = ["--seeds", "2", "3"]
-    assert train.main(_tiny(whole, chunks=4, every=2) + seeds) == 0
-    assert train.main(_tiny(split, chunks=4, every=2) + seeds) == 0
-    for seed in (2, 3):  # drop the last checkpoint and its rows, as if killed after chunk 2
-        shutil.rmtree(split / f"seed_{seed}" / "checkpoints" / "4")
-    assert train.main(_tiny(split, chunks=4, every=2) + seeds + ["--resume"]) == 0
-    for seed in (2, 3):
-        assert (_learning_columns(_rows(split / f"seed_{seed}"))
-                == _learning_columns(_rows(whole / f"seed_{seed}")))
-
-
 @pytest.mark.parametrize("seeds, message", [
     (["--seeds", "1", "1"], "distinct seeds"),
     (["--seeds", "-1"], "distinct seeds"),
@@ -284,12 +221,18 @@ def test_seed_and_seeds_together_are_refused(tmp_path):
     assert exit_info.value.code == 2
 
 
-def test_a_sweep_with_seeds_at_different_chunks_is_not_resumed(tmp_path, capsys):
+def test_seeds_killed_between_their_saves_resume_from_the_chunk_they_share(tmp_path, capsys):
     sweep = tmp_path / "sweep"
     seeds = ["--seeds", "0", "1"]
     assert train.main(_tiny(sweep, chunks=4, every=2) + seeds) == 0
-    shutil.rmtree(sweep / "seed_1" / "checkpoints" / "4")
-    before = (sweep / "seed_0" / "metrics.csv").read_text()
+    before = {seed: _learning_columns(_rows(sweep / f"seed_{seed}")) for seed in (0, 1)}
+    shutil.rmtree(sweep / "seed_1" / "checkpoints" / "4")  # killed after seed 0 saved chunk 4
+    assert train.main(_tiny(sweep, chunks=4, every=2) + seeds + ["--resume"]) == 0
+    for seed in (0, 1):
+        assert _learning_columns(_rows(sweep / f"seed_{seed}")) == before[seed]
+    shutil.rmtree(sweep / "seed_1" / "checkpoints")
+    metrics = (sweep / "seed_0" / "metrics.csv").read_text()
     assert train.main(_tiny(sweep, chunks=4, every=2) + seeds + ["--resume"]) == 2
-    assert "different chunks" in capsys.readouterr().err
-    assert (sweep / "seed_0" / "metrics.csv").read_text() == before
+    err = capsys.readouterr().err
+    assert "the seeds hold no checkpoint of the same chunk" in err and "[[2, 4], []]" in err
+    assert (sweep / "seed_0" / "metrics.csv").read_text() == metrics

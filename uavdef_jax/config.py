@@ -193,6 +193,8 @@ class TrainConfig:
     num_chunks: compiled calls of the CLI runner the run is split into, each writing one
         metrics row (and a greedy evaluation); ceil(iterations / num_chunks) iterations each.
     checkpoint_every_chunks: a checkpoint every this many chunks (and at the end).
+    keep_checkpoints: the newest checkpoints kept per run (each holds the whole
+        replay buffer); a resume may change it (`STORAGE_FIELDS`).
     seed: the run's PRNG seed.
     eval_episodes: greedy episodes of the evaluation that follows `make train`.
     greedy_eval_episodes: greedy (noise-free) episodes played after every
@@ -212,6 +214,7 @@ class TrainConfig:
     warmup_env_steps: int = 10_000
     num_chunks: int = 40
     checkpoint_every_chunks: int = 10
+    keep_checkpoints: int = 2
     seed: int = 0
     eval_episodes: int = 2048
     greedy_eval_episodes: int = 256
@@ -295,6 +298,10 @@ class Config:
         return max(1, round(self.replay.staging_keep_fraction * self.transitions_per_iteration))
 
 
+# Fields that say how a run is stored, not what it computes: a resume may change them,
+# and they take no part in comparing a run's config with the one it was saved with.
+STORAGE_FIELDS = ("train.keep_checkpoints",)
+
 SECTIONS = {"env": EnvConfig, "agent": AgentConfig, "replay": ReplayConfig, "train": TrainConfig}
 
 _POSITIVE = {
@@ -302,7 +309,8 @@ _POSITIVE = {
     "agent.policy_delay", "agent.n_step",
     "replay.capacity", "replay.batch_size", "replay.mu", "replay.priority_eps",
     "train.num_envs", "train.total_env_steps", "train.steps_per_iteration",
-    "train.num_chunks", "train.checkpoint_every_chunks", "train.eval_episodes",
+    "train.num_chunks", "train.checkpoint_every_chunks", "train.keep_checkpoints",
+    "train.eval_episodes",
     "train.greedy_eval_every_chunks", "train.num_devices",
     "env.num_uavs",
 }
@@ -549,6 +557,19 @@ def config_to_dict(config: Config) -> dict[str, Any]:
     return out
 
 
+def computation_dict(config: Config | Mapping[str, Any]) -> dict[str, Any]:
+    """`config_to_dict(config)` (or such a dict) without the `STORAGE_FIELDS`: what must
+    be equal for two runs to compute the same thing."""
+    raw = config_to_dict(config) if isinstance(config, Config) else config
+    out = {name: dict(section) if isinstance(section, Mapping) else section
+           for name, section in raw.items()}
+    for field in STORAGE_FIELDS:
+        section, key = field.split(".")
+        if isinstance(out.get(section), dict):
+            out[section].pop(key, None)
+    return out
+
+
 def apply_overrides(raw: Mapping[str, Any], overrides: Sequence[str]) -> dict[str, Any]:
     """`raw` with ``section.key=value`` overrides applied (value parsed as YAML)."""
     result = {name: dict(raw.get(name) or {}) for name in raw}
@@ -595,5 +616,9 @@ def load_config(path: str | Path, overrides: Sequence[str] = ()) -> Config:
 
 
 def save_config(config: Config, path: str | Path) -> None:
-    """Write the resolved config as YAML (readable by `load_config`)."""
-    Path(path).write_text(yaml.safe_dump(config_to_dict(config), sort_keys=False))
+    """Write the resolved config as YAML (readable by `load_config`), atomically: a
+    process killed while writing leaves the old file or none, never half a file."""
+    path = Path(path)
+    partial = path.with_name(f".{path.name}.partial")
+    partial.write_text(yaml.safe_dump(config_to_dict(config), sort_keys=False))
+    partial.replace(path)

@@ -36,6 +36,7 @@ import itertools
 import json
 import math
 import re
+import sys
 import time
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -44,15 +45,26 @@ from typing import Any
 import numpy as np
 import yaml
 
-from uavdef_jax.config import Config, ConfigError, apply_overrides, config_from_dict, config_to_dict
+from uavdef_jax.config import (
+    Config,
+    ConfigError,
+    apply_overrides,
+    computation_dict,
+    config_from_dict,
+    config_to_dict,
+)
 from uavdef_jax.evaluation.report import write_json
 from uavdef_jax.experiments.sweep_eval import evaluate_sweep
 from uavdef_jax.training.checkpoint import latest_checkpoint, read_meta
+from uavdef_jax.training.program import make_trainer
 from uavdef_jax.training.runner import (
     CONFIG_FILE,
     Member,
     RunDirError,
+    check_disk,
+    checkpoint_bytes,
     chunk_sizes,
+    disk_plan,
     run_members,
     seed_run_dir,
 )
@@ -103,7 +115,7 @@ class Sweep:
         return {"name": self.name, "seeds": list(self.seeds),
                 "eval_episodes": self.eval_episodes,
                 "variants": {v.name: {"overrides": list(v.overrides),
-                                      "config": config_to_dict(v.config)}
+                                      "config": computation_dict(v.config)}
                              for v in self.variants}}
 
 
@@ -297,12 +309,20 @@ def train_sweep(sweep: Sweep, out: str | Path, resume: bool = False,
     """Train every member, one vmapped program per group; returns per-group timings.
 
     With `resume`, finished groups are skipped and the others continue from
-    their latest checkpoints (a group never started starts).
+    their latest checkpoints (a group never started starts). Before anything is
+    written it checks that the disk can hold every member's checkpoints.
     """
     out = Path(out)
+    groups = group_members(sweep.members(out))
+    plan = disk_plan([member for group in groups for member in group],
+                     [checkpoint_bytes(make_trainer(group[0].config))
+                      for group in groups for _ in group])
+    check_disk(plan)
+    if progress:
+        print(f"sweep {plan.describe()}", file=sys.stderr)
     _check_spec(out, sweep, resume)
     timings = []
-    for index, group in enumerate(group_members(sweep.members(out))):
+    for index, group in enumerate(groups):
         if all(_finished(member) for member in group):
             continue
         started = [(member.run_dir / CONFIG_FILE).exists() for member in group]

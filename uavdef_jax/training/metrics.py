@@ -94,12 +94,23 @@ class MetricsLog:
             return list(csv.DictReader(file))
 
     def truncate(self, num_rows: int) -> None:
-        """Keep the header and the first `num_rows` rows (those a checkpoint covers)."""
+        """Keep the header and the first `num_rows` rows (those a checkpoint covers).
+
+        The file is replaced atomically: a process killed meanwhile leaves the old one.
+        A row cut short by a kill while it was appended is among those dropped; with
+        no row to keep the file is removed (its header may be the one cut short).
+        """
+        if num_rows == 0:
+            self.path.unlink(missing_ok=True)
+            self.columns = None
+            return
         rows = self.rows()
         if len(rows) < num_rows:
             raise ValueError(f"{self.path} has {len(rows)} rows but the checkpoint covers "
                              f"{num_rows}; the metrics file does not belong to this checkpoint")
-        self._write(rows[:num_rows], "w")
+        partial = self.path.with_name(f".{self.path.name}.partial")
+        self._write(rows[:num_rows], "w", partial)
+        partial.replace(self.path)
 
     def append(self, row: Mapping[str, float]) -> None:
         """Append one row (the first row fixes the columns)."""
@@ -108,8 +119,8 @@ class MetricsLog:
             self._write([], "w")
         self._write([row], "a")
 
-    def _write(self, rows, mode: str) -> None:
-        with self.path.open(mode, newline="") as file:
+    def _write(self, rows, mode: str, path: Path | None = None) -> None:
+        with (path or self.path).open(mode, newline="") as file:
             writer = csv.DictWriter(file, fieldnames=self.columns)
             if mode == "w":
                 writer.writeheader()

@@ -6,11 +6,18 @@ when tensorboardX is installed), updates the progress bar and, every
 `checkpoint_every_chunks` chunks and at the end, writes a checkpoint. A resumed
 run continues from the latest checkpoint and reproduces the metrics the
 uninterrupted run would have written.
+
+Before anything is written the runner checks that the run dir can be written
+and that its disk can hold the checkpoints at their peak (`disk_plan`). A write
+that fails later (a full disk) stops the run with `RunWriteError`, leaving the
+latest complete checkpoint as it was.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import shutil
+import sys
 import time
 from collections.abc import Sequence
 from pathlib import Path
@@ -21,7 +28,7 @@ import numpy as np
 from jax.experimental import multihost_utils
 from tqdm import tqdm
 
-from uavdef_jax.config import Config, config_to_dict, load_config, save_config
+from uavdef_jax.config import Config, computation_dict, config_to_dict, load_config, save_config
 from uavdef_jax.devices import device_mesh
 from uavdef_jax.env.reward import ENEMY_DESTROYED
 from uavdef_jax.training import checkpoint as ckpt
@@ -33,10 +40,21 @@ from uavdef_jax.training.traced import stacked_values, static_key, swept_fields,
 CONFIG_FILE = "config.yaml"
 METRICS_FILE = "metrics.csv"
 GREEDY_EVAL_STREAM = 0x5EED  # folded into the run's seed: greedy episodes differ from training
+WRITE_PROBE = ".write-test"
+# Bounds of a checkpoint's size from its arrays' raw bytes: orbax's compression
+# grows incompressible data by far less than 1%, and its metadata files and the
+# meta JSON (config and checksums) take well under 1 MiB.
+COMPRESSION_SLACK = 1.01
+METADATA_BYTES = 1 << 20
 
 
 class RunDirError(RuntimeError):
-    """The run dir cannot be used as asked (would overwrite a run, or nothing to resume)."""
+    """The run dir cannot be used as asked (would overwrite a run, nothing to resume, not
+    writable, or its disk cannot hold the checkpoints)."""
+
+
+class RunWriteError(RunDirError):
+    """A file of the run could not be written (a full disk, a dir without write access)."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -62,7 +80,7 @@ def _prepare_run_dir(run_dir: Path, config: Config, resume: bool) -> None:
     if resume:
         if not config_path.exists():
             raise RunDirError(f"--resume: {str(run_dir)!r} holds no run ({CONFIG_FILE} missing)")
-        saved, wanted = config_to_dict(load_config(config_path)), config_to_dict(config)
+        saved, wanted = computation_dict(load_config(config_path)), computation_dict(config)
         if saved != wanted:
             raise RunDirError(f"--resume: the config differs from the one saved in "
                               f"{str(config_path)!r} ({ckpt.config_differences(saved, wanted)}); "
@@ -72,6 +90,113 @@ def _prepare_run_dir(run_dir: Path, config: Config, resume: bool) -> None:
             run_dir / ckpt.CHECKPOINT_DIR).exists():
         raise RunDirError(f"{str(run_dir)!r} already holds a run; pass --resume to continue "
                           f"it or choose another --run-dir (nothing was overwritten)")
+
+
+def format_bytes(num_bytes: float) -> str:
+    """`num_bytes` in decimal units: ``12.3 MB``, ``4.6 GB``."""
+    for unit, size in (("GB", 1e9), ("MB", 1e6), ("kB", 1e3)):
+        if num_bytes >= size:
+            return f"{num_bytes / size:.1f} {unit}"
+    return f"{int(num_bytes)} B"
+
+
+def checkpoint_bytes(trainer: Trainer) -> tuple[int, int]:
+    """Upper bounds in bytes of one checkpoint (the whole `TrainState` with the replay
+    buffer, and the policy) and of one best policy of `trainer`'s runs."""
+    def saved_arrays(key):
+        state = trainer.init(key)
+        return state.replace(key=jax.random.key_data(state.key)), \
+            trainer.agent.policy_params(state.agent)
+
+    state, policy = jax.eval_shape(saved_arrays, jax.random.key(0))
+    policy_bytes = int(COMPRESSION_SLACK * ckpt.tree_nbytes(policy)) + METADATA_BYTES
+    return int(COMPRESSION_SLACK * ckpt.tree_nbytes(state)) + policy_bytes, policy_bytes
+
+
+def _existing_ancestor(path: Path) -> Path:
+    path = path.absolute()
+    while not path.exists():
+        path = path.parent
+    return path
+
+
+@dataclasses.dataclass(frozen=True)
+class DiskPlan:
+    """The disk the checkpoints of some runs take at their peak: `keep_checkpoints`
+    kept plus one being written, and the best policy kept plus one being written."""
+
+    need_bytes: int  # at the peak, over all the runs
+    used_bytes: int  # what the runs' checkpoints hold already (a resumed run)
+    free_bytes: int
+    directory: Path  # where free_bytes was measured
+    detail: str  # how need_bytes adds up
+
+    @property
+    def short_bytes(self) -> int:
+        """Bytes missing on the disk (0: it fits)."""
+        return max(0, self.need_bytes - self.used_bytes - self.free_bytes)
+
+    def describe(self) -> str:
+        """One line for the user: what the checkpoints need and what the disk has."""
+        written = (f" ({format_bytes(self.used_bytes)} already written)" if self.used_bytes
+                   else "")
+        return (f"checkpoints: {self.detail} = at most {format_bytes(self.need_bytes)}"
+                f"{written}; {format_bytes(self.free_bytes)} free on the disk of "
+                f"{str(self.directory)!r}")
+
+
+def disk_plan(members: Sequence[Member], sizes: Sequence[tuple[int, int]]) -> DiskPlan:
+    """The `DiskPlan` of `members`, `sizes[i]` being member i's `checkpoint_bytes`."""
+    needs = [(m.config.train.keep_checkpoints + 1) * size + 2 * best
+             for m, (size, best) in zip(members, sizes, strict=True)]
+    used = sum(ckpt.disk_bytes(m.run_dir / sub) for m in members
+               for sub in (ckpt.CHECKPOINT_DIR, ckpt.BEST_POLICY_DIR))
+    directory = _existing_ancestor(members[0].run_dir)
+    keeps = {m.config.train.keep_checkpoints for m in members}
+    if len(set(sizes)) == 1 and len(keeps) == 1:
+        detail = (f"{len(members)} run(s) x ({keeps.pop()} kept + 1 being written) x "
+                  f"{format_bytes(sizes[0][0])} (the whole replay buffer, uncompressed), "
+                  f"plus best policies")
+    else:
+        detail = f"{len(members)} runs of {len(set(sizes))} sizes"
+    return DiskPlan(sum(needs), used, shutil.disk_usage(directory).free, directory, detail)
+
+
+def check_disk(plan: DiskPlan) -> None:
+    """Raise `RunDirError` (before anything is written) if `plan` does not fit its disk."""
+    if plan.short_bytes:
+        raise RunDirError(
+            f"not enough disk for the run's checkpoints, {format_bytes(plan.short_bytes)} "
+            f"short: {plan.describe()}. Free space, lower train.keep_checkpoints or "
+            f"replay.capacity, or choose another --run-dir (nothing was written)")
+
+
+def _check_writable(directory: Path) -> None:
+    """Raise `RunWriteError` unless files can be made in `directory` (made if missing)."""
+    try:
+        directory.mkdir(parents=True, exist_ok=True)
+        probe = directory / WRITE_PROBE
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as error:
+        raise RunWriteError(f"cannot write to run dir {str(directory)!r}: "
+                            f"{error.strerror or error} (nothing was written)") from None
+
+
+def _write_config(member: Member) -> None:
+    try:
+        save_config(member.config, member.run_dir / CONFIG_FILE)
+    except OSError as error:
+        raise RunWriteError(f"cannot write {str(member.run_dir / CONFIG_FILE)!r}: "
+                            f"{error.strerror or error} (nothing else was written)") from None
+
+
+def _stopped_hint(members: Sequence[Member]) -> str:
+    """Where a stopped run stands and how to continue it."""
+    latest = ckpt.latest_checkpoint(members[0].run_dir)
+    where = (f"the latest complete checkpoint, {str(latest)!r}, is intact" if latest else
+             "no checkpoint had been written yet (a resume starts from the beginning)")
+    return f"{where}: free disk space (or fix the dir's permissions) and run again with --resume"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -131,16 +256,33 @@ def _stack_members(trainer: Trainer, states: Sequence[TrainState]) -> TrainState
     return jax.jit(_stack, out_shardings=shardings)(states)
 
 
-def _start_member(trainer: Trainer, member: Member, resume: bool) -> tuple[TrainState, dict]:
-    """(state, meta) of one member: fresh, or restored from its latest checkpoint."""
+def _resume_chunk(members: list[Member]) -> int | None:
+    """The newest chunk that every member holds a complete checkpoint of.
+
+    None when no member holds one: a run killed before its first checkpoint starts
+    again from the start (the metrics rows it wrote are written again, the same).
+    Members whose latest checkpoints differ (a kill between two members' saves)
+    resume from the newest one they share.
+    """
+    steps = [set(ckpt.checkpoint_steps(member.run_dir)) for member in members]
+    if not any(steps):
+        return None
+    common = set.intersection(*steps)
+    if not common:
+        raise ckpt.CheckpointError(
+            f"--resume: the seeds hold no checkpoint of the same chunk "
+            f"({[str(m.run_dir) for m in members]} hold chunks "
+            f"{[sorted(s) for s in steps]}); resume each seed alone with train.py --run-dir")
+    return max(common)
+
+
+def _start_member(trainer: Trainer, member: Member, chunk: int | None
+                  ) -> tuple[TrainState, dict]:
+    """(state, meta) of one member: fresh, or restored from its checkpoint of `chunk`."""
     state = initial_state(trainer, member.config.train.seed)
-    if not resume:
+    if chunk is None:
         return state, {"chunks": 0, "wall_time_s": 0.0, "best_greedy_success": -1.0}
-    path = ckpt.latest_checkpoint(member.run_dir)
-    if path is None:
-        raise ckpt.CheckpointError(f"--resume: {str(member.run_dir)!r} holds no complete "
-                                   f"checkpoint yet; start the run again without --resume in "
-                                   f"a new dir")
+    path = ckpt.checkpoint_path(member.run_dir, chunk)
     meta = ckpt.check_compatible(path, member.config)
     return ckpt.restore_state(path, state), meta
 
@@ -148,14 +290,9 @@ def _start_member(trainer: Trainer, member: Member, resume: bool) -> tuple[Train
 def _start_states(trainer: Trainer, members: list[Member], resume: bool,
                   logs: list[MetricsLog]):
     """Per-member start states and (chunks done, wall time so far, best greedy successes)."""
-    started = [_start_member(trainer, member, resume) for member in members]
-    chunks = {int(meta["chunks"]) for _, meta in started}
-    if len(chunks) > 1:
-        raise ckpt.CheckpointError(
-            f"--resume: the seeds' latest checkpoints cover different chunks "
-            f"({[str(m.run_dir) for m in members]} -> {[meta['chunks'] for _, meta in started]})"
-            f"; resume each seed alone with train.py --run-dir")
-    done = chunks.pop()
+    chunk = _resume_chunk(members) if resume else None
+    started = [_start_member(trainer, member, chunk) for member in members]
+    done = int(started[0][1]["chunks"])
     if resume and is_writer():
         for log in logs:
             log.truncate(done)
@@ -246,7 +383,7 @@ def _save_checkpoints(trainer: Trainer, members: list[Member], state: TrainState
                                  "chunks": chunk, "wall_time_s": wall_time,
                                  "best_greedy_success": best[index],
                                  "config": config_to_dict(member.config),
-                             })
+                             }, keep=member.config.train.keep_checkpoints)
 
 
 def run_training(config: Config, run_dir: str | Path, resume: bool = False,
@@ -284,12 +421,17 @@ def run_members(members: Sequence[Member], resume: bool = False, progress: bool 
         values = tuple(v[0] for v in values)
     for member in members:
         _prepare_run_dir(member.run_dir, member.config, resume)
-    _barrier("run dirs checked")
-    if not resume and is_writer():
-        for member in members:
-            member.run_dir.mkdir(parents=True, exist_ok=True)
-            save_config(member.config, member.run_dir / CONFIG_FILE)
     trainer = make_trainer(config)
+    plan = disk_plan(members, [checkpoint_bytes(trainer)] * len(members))
+    check_disk(plan)
+    if progress and is_writer():
+        print(plan.describe(), file=sys.stderr)
+    _barrier("run dirs checked")
+    if is_writer():
+        for member in members:
+            _check_writable(member.run_dir)
+            if not resume:
+                _write_config(member)
     logs = [MetricsLog(member.run_dir / METRICS_FILE) for member in members]
     states, chunks_done, wall_time, best = _start_states(trainer, members, resume, logs)
     _barrier("run started")
@@ -354,6 +496,13 @@ def run_members(members: Sequence[Member], resume: bool = False, progress: bool 
                             refresh=False)
             if chunk == len(sizes) or chunk % config.train.checkpoint_every_chunks == 0:
                 _save_checkpoints(trainer, members, state, batched, chunk, wall_time, best)
+    except ckpt.CheckpointError as error:
+        raise RunWriteError(f"{error}; the run stopped: free disk space (or fix the dir's "
+                            f"permissions) and run again with --resume") from error
+    except OSError as error:
+        raise RunWriteError(f"cannot write {error.filename or 'a file of the run'!r}: "
+                            f"{error.strerror or error}; the run stopped and "
+                            f"{_stopped_hint(members)}") from error
     finally:
         bar.close()
         for writer in writers:

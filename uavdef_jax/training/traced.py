@@ -16,7 +16,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from uavdef_jax.config import Config, config_to_dict
+from uavdef_jax.config import Config, computation_dict
 
 # Dotted config fields the program reads only as numbers (traced inside a sweep).
 TRACEABLE_FIELDS = (
@@ -40,8 +40,8 @@ def field_value(config: Config, name: str):
 
 def static_key(config: Config) -> str:
     """What must be equal for two configs to train in one program: every field that
-    is neither traceable nor the seed, as canonical JSON."""
-    raw = config_to_dict(config)
+    is neither traceable nor the seed nor a storage field, as canonical JSON."""
+    raw = computation_dict(config)
     for name in (*TRACEABLE_FIELDS, SEED_FIELD):
         section, key = name.split(".")
         del raw[section][key]

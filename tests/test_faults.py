@@ -1,0 +1,361 @@
+"""Faults during training: hard kills at random moments (during checkpoint writes too),
+writes that fail (a full disk, a dir that cannot be written), corrupt and truncated
+checkpoints, and checkpoints that would not fit on the disk."""
+
+from __future__ import annotations
+
+import errno
+import random
+import resource
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from types import SimpleNamespace
+
+import jax
+import numpy as np
+import orbax.checkpoint as ocp
+import pytest
+from tiny_runs import ROOT, learning_columns, metrics_rows, tiny_args
+
+import train
+from uavdef_jax.config import load_config
+from uavdef_jax.training import checkpoint as ckpt
+from uavdef_jax.training import runner
+from uavdef_jax.training.metrics import MetricsLog
+from uavdef_jax.training.program import make_trainer
+
+TEMPORARY = f"*{ckpt.TEMPORARY_SUFFIX}*"
+_tiny, _rows = tiny_args, metrics_rows
+
+
+def _learning(run_dir):
+    return learning_columns(metrics_rows(run_dir))
+
+
+def _steps(run_dir, subdir=ckpt.CHECKPOINT_DIR):
+    return sorted((p.name for p in (run_dir / subdir).iterdir() if p.name.isdigit()), key=int)
+
+
+def _train_process(args, limit_file_bytes=None):
+    """`train.py args` as a child process; with `limit_file_bytes`, no file it writes may
+    grow beyond that (RLIMIT_FSIZE: the write fails with EFBIG, as on a full disk)."""
+    def limit():
+        signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+        resource.setrlimit(resource.RLIMIT_FSIZE, (limit_file_bytes, limit_file_bytes))
+
+    return subprocess.Popen([sys.executable, str(ROOT / "train.py"), *args], cwd=ROOT,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=limit if limit_file_bytes is not None else None)
+
+
+@pytest.fixture(scope="module")
+def finished_run(tmp_path_factory):
+    run_dir = tmp_path_factory.mktemp("runs") / "tiny"
+    assert train.main(_tiny(run_dir)) == 0
+    assert _steps(run_dir) == ["2", "4"]
+    return run_dir
+
+
+def _killed_after_chunk_2(finished_run, tmp_path):
+    """A copy of `finished_run` as a kill after checkpoint 2 leaves it."""
+    run_dir = tmp_path / "run"
+    shutil.copytree(finished_run, run_dir)
+    shutil.rmtree(run_dir / "checkpoints" / "4")
+    return run_dir
+
+
+def _kill_when(process, condition, timeout_s=300.0):
+    """SIGKILL `process` as soon as `condition()` holds; False if it ended first."""
+    deadline = time.monotonic() + timeout_s
+    while process.poll() is None and time.monotonic() < deadline:
+        if condition():
+            process.kill()
+            process.communicate()
+            return True
+        time.sleep(0.001)
+    process.communicate()
+    return False
+
+
+def _progress(run_dir):
+    rows = len(_rows(run_dir)) if (run_dir / "metrics.csv").exists() else 0
+    checkpoints = _steps(run_dir) if (run_dir / ckpt.CHECKPOINT_DIR).is_dir() else []
+    return f"{rows} metrics rows, checkpoints {checkpoints}"
+
+
+def _writing(directory):
+    return lambda: directory.is_dir() and any(directory.glob(TEMPORARY))
+
+
+def _written(run_dir, since):
+    """Metrics rows the run has written since time `since` (0 before its first write)."""
+    path = run_dir / "metrics.csv"
+    return len(_rows(run_dir)) if path.exists() and path.stat().st_mtime > since else 0
+
+
+@pytest.mark.slow
+def test_hard_kills_at_random_moments_resume_to_the_uninterrupted_metrics(tmp_path):
+    """SIGKILL mid-best-policy, mid-checkpoint, at a random moment of start-up and at
+    random moments of training (a random chunk, a random time into it: computing,
+    evaluating or writing). Each restart resumes from the last complete checkpoint (or
+    from the start) and the run ends with the metrics of the uninterrupted run."""
+    args = dict(chunks=8, iterations_per_chunk=400, every=2)
+    whole, killed = tmp_path / "whole", tmp_path / "killed"
+    assert train.main(_tiny(whole, **args)) == 0
+    rng = random.Random(11)
+
+    def during_start_up():
+        when = time.monotonic() + rng.uniform(0.0, 6.0)
+        return lambda: time.monotonic() >= when
+
+    def during_training():
+        latest = ckpt.latest_checkpoint(killed)
+        target = (ckpt.read_meta(latest)["chunks"] if latest else 0) + rng.randint(1, 3)
+        jitter, since, reached = rng.uniform(0.0, 0.6), time.time(), []  # 2-3 chunks
+
+        def condition():
+            if not reached and _written(killed, since) >= target:
+                reached.append(time.monotonic())
+            return bool(reached) and time.monotonic() >= reached[0] + jitter
+        return condition
+
+    attempts = [("best policy write", lambda: _writing(killed / ckpt.BEST_POLICY_DIR)),
+                ("checkpoint write", lambda: _writing(killed / ckpt.CHECKPOINT_DIR)),
+                ("start-up", during_start_up)] + [("training", during_training)] * 3
+    history = []
+    for name, make_condition in attempts:
+        resume = ["--resume"] if (killed / "config.yaml").exists() else []
+        process = _train_process(_tiny(killed, **args) + resume)
+        was_killed = _kill_when(process, make_condition())
+        history.append(f"{name}: killed={was_killed}, {_progress(killed)}")
+        if name.endswith("write"):
+            assert was_killed, f"the run ended before a {name} could be caught: {history}"
+            directory = killed / (ckpt.CHECKPOINT_DIR if name.startswith("checkpoint")
+                                  else ckpt.BEST_POLICY_DIR)
+            assert any(directory.glob(TEMPORARY)), f"the kill missed the {name}: {history}"
+    assert train.main(_tiny(killed, **args) + ["--resume"]) == 0, history
+    assert _learning(killed) == _learning(whole), history
+    assert _steps(killed) == _steps(whole) == ["6", "8"]
+    assert _steps(killed, ckpt.BEST_POLICY_DIR) == _steps(whole, ckpt.BEST_POLICY_DIR)
+    for directory in (killed / ckpt.CHECKPOINT_DIR, killed / ckpt.BEST_POLICY_DIR):
+        assert not list(directory.glob(TEMPORARY)), "a killed save was left behind"
+
+
+def test_a_checkpoint_write_that_fails_stops_the_run_and_keeps_the_last_checkpoint(
+        finished_run, tmp_path):
+    """Data files may not grow past 100 kB (RLIMIT_FSIZE), so checkpoint 4 fails midway
+    through, as on a full disk: a clear message, checkpoint 2 intact, nothing left of
+    checkpoint 4; once the disk has room, --resume ends where the whole run did."""
+    run_dir = _killed_after_chunk_2(finished_run, tmp_path)
+    process = _train_process(_tiny(run_dir) + ["--resume"], limit_file_bytes=100_000)
+    _, stderr = process.communicate()
+    assert process.returncode == 2, stderr
+    message = next(line for line in stderr.splitlines() if line.startswith("train.py: error:"))
+    assert message.startswith("train.py: error: cannot write checkpoint 4 to ")
+    assert "File too large" in message
+    assert f"the latest complete one, '{run_dir / 'checkpoints' / '2'}', is intact" in message
+    assert "run again with --resume" in message
+    assert _steps(run_dir) == ["2"] and not list((run_dir / "checkpoints").glob(TEMPORARY))
+    assert ckpt.read_meta(ckpt.latest_checkpoint(run_dir))["chunks"] == 2
+    assert train.main(_tiny(run_dir) + ["--resume"]) == 0
+    assert _learning(run_dir) == _learning(finished_run)
+
+
+def test_a_metrics_write_that_fails_stops_the_run_and_resume_finishes_it(
+        finished_run, tmp_path, monkeypatch, capsys):
+    run_dir = tmp_path / "run"
+    append = MetricsLog.append
+
+    def disk_full_at_chunk_3(self, row):
+        if row["chunk"] == 3:
+            raise OSError(errno.ENOSPC, "No space left on device", str(self.path))
+        append(self, row)
+
+    monkeypatch.setattr(MetricsLog, "append", disk_full_at_chunk_3)
+    assert train.main(_tiny(run_dir)) == 2
+    err = capsys.readouterr().err
+    assert f"cannot write '{run_dir / 'metrics.csv'}': No space left on device" in err
+    assert f"'{run_dir / 'checkpoints' / '2'}', is intact" in err
+    monkeypatch.setattr(MetricsLog, "append", append)
+    assert train.main(_tiny(run_dir) + ["--resume"]) == 0
+    assert _learning(run_dir) == _learning(finished_run)
+
+
+def test_a_run_dir_that_cannot_be_written_is_refused_before_training(tmp_path, capsys):
+    not_a_dir = tmp_path / "file"
+    not_a_dir.write_text("a file, not a dir")
+    assert train.main(_tiny(not_a_dir / "run")) == 2
+    err = capsys.readouterr().err
+    assert f"cannot write to run dir '{not_a_dir / 'run'}': Not a directory" in err
+    assert "nothing was written" in err and not_a_dir.read_text() == "a file, not a dir"
+    process = _train_process(_tiny(tmp_path / "full"), limit_file_bytes=0)
+    _, stderr = process.communicate()
+    assert process.returncode == 2
+    assert f"cannot write '{tmp_path / 'full' / 'config.yaml'}': File too large" in stderr
+    assert not (tmp_path / "full" / "config.yaml").exists()
+
+
+def _pristine_state(run_dir):
+    trainer = make_trainer(load_config(run_dir / "config.yaml"))
+    template = jax.jit(trainer.init)(jax.random.key(0))
+    return template, ckpt.restore_state(run_dir / "checkpoints" / "4", template)
+
+
+def _same(a, b):
+    a, b = (jax.tree.leaves(x.replace(key=jax.random.key_data(x.key))) for x in (a, b))
+    return all(np.array_equal(x, y) for x, y in zip(a, b, strict=True))
+
+
+@pytest.mark.parametrize("damage", ["flip a byte", "truncate"])
+def test_damaged_array_files_never_restore_silently(finished_run, tmp_path, damage):
+    """Each data file of checkpoint 4's state, damaged in turn: the restore fails with an
+    error naming the checkpoint, or (the bytes unused) gives back the very same arrays.
+
+    Orbax alone restored some flipped bytes as wrong numbers without a word; the
+    checksums saved in the meta catch those."""
+    run_dir = tmp_path / "run"
+    shutil.copytree(finished_run, run_dir)
+    template, pristine = _pristine_state(run_dir)
+    path = run_dir / "checkpoints" / "4"
+    files = [f for f in (path / "state").rglob("*") if f.is_file() and "/d/" in f.as_posix()]
+    assert len(files) >= 3
+    failures = 0
+    for file in files:
+        original = file.read_bytes()
+        damaged = bytearray(original)
+        if damage == "truncate":
+            damaged = damaged[:len(damaged) // 2]
+        else:
+            damaged[len(damaged) // 2] ^= 0x10
+        file.write_bytes(bytes(damaged))
+        try:
+            restored = ckpt.restore_state(path, template)
+        except ckpt.CheckpointError as error:
+            failures += 1
+            assert str(path) in str(error) and "'state'" in str(error)
+            assert "checkpoint(s) ['2']" in str(error)  # where to fall back to instead
+        else:
+            assert _same(restored, pristine), f"{file} damaged, restored without an error"
+        file.write_bytes(original)
+    assert failures >= 1
+
+
+def test_arrays_that_differ_from_their_checksums_are_named(finished_run, tmp_path):
+    """Checkpoint 4's state rewritten by orbax itself with one number changed (a flip that
+    orbax cannot see): the restore names the array."""
+    run_dir = tmp_path / "run"
+    shutil.copytree(finished_run, run_dir)
+    template, _ = _pristine_state(run_dir)
+    state_dir = run_dir / "checkpoints" / "4" / "state"
+    saved = ocp.StandardCheckpointer().restore(state_dir.absolute())
+    layer = saved["agent"]["critic_params"]["params"]["Dense_1"]
+    layer["bias"] = np.asarray(layer["bias"]).copy()
+    layer["bias"][3] = np.nextafter(layer["bias"][3], np.float32(1))
+    shutil.rmtree(state_dir)
+    with ocp.StandardCheckpointer() as checkpointer:
+        checkpointer.save(state_dir.absolute(), saved)
+    with pytest.raises(ckpt.CheckpointError, match="is corrupt") as error:
+        ckpt.restore_state(run_dir / "checkpoints" / "4", template)
+    named = repr([".agent.critic_params['params']['Dense_1']['bias']"])
+    assert f"the data of 'state' array(s) {named} do not match" in str(error.value)
+
+
+@pytest.mark.parametrize("damage", ["garbage", "truncated"])
+def test_corrupt_or_truncated_meta_is_named(finished_run, tmp_path, capsys, damage):
+    run_dir = tmp_path / "run"
+    shutil.copytree(finished_run, run_dir)
+    meta = run_dir / "checkpoints" / "4" / "meta" / "metadata"
+    text = meta.read_text()
+    meta.write_text("{not json" if damage == "garbage" else text[:len(text) // 2])
+    assert train.main(_tiny(run_dir) + ["--resume"]) == 2
+    err = capsys.readouterr().err
+    assert f"cannot read the metadata of checkpoint '{run_dir / 'checkpoints' / '4'}'" in err
+    assert f"delete '{run_dir / 'checkpoints' / '4'}' to fall back to" in err
+    if damage == "garbage":
+        shutil.rmtree(run_dir / "checkpoints" / "4")
+        assert train.main(_tiny(run_dir) + ["--resume"]) == 0
+        assert _learning(run_dir) == _learning(finished_run)
+
+
+def test_checksums_see_a_change_to_any_element_of_any_dtype():
+    rng = np.random.default_rng(0)
+    tree = {"f": rng.normal(size=(7, 3)).astype(np.float32), "i": np.arange(5, dtype=np.int32),
+            "u": np.arange(4, dtype=np.uint32), "b": np.array([True, False, True]),
+            "h": np.arange(6, dtype=np.float16), "z": np.zeros(3, np.float32)}
+    reference = ckpt.tree_checksums(tree)
+    assert set(reference) == {"['b']", "['f']", "['h']", "['i']", "['u']", "['z']"}
+    for name, leaf in tree.items():
+        for index in range(leaf.size):
+            changed = leaf.copy().ravel()
+            changed[index] = (not changed[index]) if leaf.dtype == bool else changed[index] + 1
+            sums = ckpt.tree_checksums({**tree, name: changed.reshape(leaf.shape)})
+            assert sums[f"['{name}']"] != reference[f"['{name}']"], (name, index)
+            assert {k: v for k, v in sums.items() if k != f"['{name}']"} == {
+                k: v for k, v in reference.items() if k != f"['{name}']"}
+    swapped = tree["i"][[1, 0, 2, 3, 4]]
+    assert ckpt.tree_checksums({**tree, "i": swapped})["['i']"] != reference["['i']"]
+    negative_zero = np.array([-0.0, 0.0, 0.0], np.float32)
+    assert ckpt.tree_checksums({**tree, "z": negative_zero})["['z']"] != reference["['z']"]
+
+
+def test_host_and_device_checksums_agree():
+    """Arrays spread over processes are summed under jit, the others by NumPy in blocks
+    (here blocks of 7 words, so that the sums run over several)."""
+    rng = np.random.default_rng(1)
+    leaves = [rng.normal(size=(5, 9)).astype(np.float32), rng.integers(-9, 9, 40, np.int32),
+              np.array([True, False] * 6), np.arange(13, dtype=np.float16), np.float32(3.5)]
+    for leaf in leaves:
+        device = tuple(int(x) for x in ckpt._device_checksum(jax.numpy.asarray(leaf)))
+        assert ckpt._host_checksum(leaf) == device
+        with pytest.MonkeyPatch.context() as patch:
+            patch.setattr(ckpt, "CHECKSUM_BLOCK", 7)
+            assert ckpt._host_checksum(leaf) == device
+
+
+def test_the_kept_checkpoints_are_configurable_and_may_change_on_resume(tmp_path):
+    run_dir = tmp_path / "keep"
+    assert train.main(_tiny(run_dir, chunks=5, every=1, keep=3)) == 0
+    assert _steps(run_dir) == ["3", "4", "5"]
+    shutil.rmtree(run_dir / "checkpoints" / "5")
+    assert train.main(_tiny(run_dir, chunks=5, every=1, keep=1) + ["--resume"]) == 0
+    assert _steps(run_dir) == ["5"]
+
+
+def test_a_run_whose_checkpoints_do_not_fit_is_refused_with_what_it_needs(
+        tmp_path, monkeypatch, capsys):
+    free = 5_000_000
+    monkeypatch.setattr(runner.shutil, "disk_usage", lambda path: SimpleNamespace(free=free))
+    run_dir = tmp_path / "run"
+    assert train.main(_tiny(run_dir, keep=3)) == 2
+    err = capsys.readouterr().err
+    config = load_config(ROOT / "configs" / "paper.yaml", [
+        "agent.actor_hidden=[32, 32]", "agent.critic_hidden=[32, 32]", "replay.capacity=8192",
+        "train.num_envs=8"])
+    checkpoint = runner.format_bytes(runner.checkpoint_bytes(make_trainer(config))[0])
+    assert "not enough disk for the run's checkpoints" in err
+    assert f"1 run(s) x (3 kept + 1 being written) x {checkpoint}" in err
+    assert "5.0 MB free on the disk of" in err and "lower train.keep_checkpoints" in err
+    assert "nothing was written" in err and not run_dir.exists()
+    assert train.main(_tiny(tmp_path / "seeds") + ["--seeds", "0", "1", "2"]) == 2
+    assert "3 run(s) x (2 kept + 1 being written)" in capsys.readouterr().err
+    sweep = tmp_path / "sweep.yaml"
+    sweep.write_text(f"base: {ROOT / 'configs' / 'paper.yaml'}\nseeds: [0, 1]\n"
+                     f"grid:\n  agent.gamma: [0.9, 0.95]\n")
+    assert train.main(["--sweep", str(sweep), "--run-dir", str(tmp_path / "sw")]) == 2
+    assert "4 run(s) x (2 kept + 1 being written)" in capsys.readouterr().err
+    assert not (tmp_path / "sw").exists()
+
+
+def test_the_disk_bound_holds_for_a_real_checkpoint(finished_run):
+    trainer = make_trainer(load_config(finished_run / "config.yaml"))
+    checkpoint_bound, best_bound = runner.checkpoint_bytes(trainer)
+    assert ckpt.disk_bytes(finished_run / "checkpoints" / "4") <= checkpoint_bound
+    assert ckpt.disk_bytes(finished_run / "best_policy") <= best_bound
+    plan = runner.disk_plan([runner.Member(trainer.config, finished_run)],
+                            [(checkpoint_bound, best_bound)])
+    assert plan.need_bytes == 3 * checkpoint_bound + 2 * best_bound
+    assert plan.used_bytes == ckpt.disk_bytes(finished_run / "checkpoints") + ckpt.disk_bytes(
+        finished_run / "best_policy")
