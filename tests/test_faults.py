@@ -5,10 +5,9 @@ checkpoints, and checkpoints that would not fit on the disk."""
 from __future__ import annotations
 
 import errno
+import os
 import random
-import resource
 import shutil
-import signal
 import subprocess
 import sys
 import time
@@ -39,16 +38,24 @@ def _steps(run_dir, subdir=ckpt.CHECKPOINT_DIR):
     return sorted((p.name for p in (run_dir / subdir).iterdir() if p.name.isdigit()), key=int)
 
 
-def _train_process(args, limit_file_bytes=None):
-    """`train.py args` as a child process; with `limit_file_bytes`, no file it writes may
-    grow beyond that (RLIMIT_FSIZE: the write fails with EFBIG, as on a full disk)."""
-    def limit():
-        signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
-        resource.setrlimit(resource.RLIMIT_FSIZE, (limit_file_bytes, limit_file_bytes))
+# Sets the file-size limit (RLIMIT_FSIZE; SIGXFSZ ignored, so that a write past it fails
+# with EFBIG) and becomes `train.py`: no `preexec_fn`, which would fork a threaded process.
+LIMITED = ("import os, resource, signal, sys; signal.signal(signal.SIGXFSZ, signal.SIG_IGN); "
+           "limit = int(sys.argv[1]); resource.setrlimit(resource.RLIMIT_FSIZE, (limit, limit)); "
+           "os.execv(sys.executable, [sys.executable, *sys.argv[2:]])")
 
-    return subprocess.Popen([sys.executable, str(ROOT / "train.py"), *args], cwd=ROOT,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            preexec_fn=limit if limit_file_bytes is not None else None)
+
+def _train_process(args, limit_file_bytes=None, capture=True):
+    """`train.py args` as a child process (its output captured, or dropped); with
+    `limit_file_bytes`, no file it writes may grow beyond that (the write fails with
+    EFBIG, as it fails with ENOSPC on a full disk)."""
+    command, env = [str(ROOT / "train.py"), *args], dict(os.environ)
+    if limit_file_bytes is not None:
+        command = ["-c", LIMITED, str(limit_file_bytes), *command]
+        env["JAX_ENABLE_COMPILATION_CACHE"] = "false"  # its entries would be cut short
+    output = subprocess.PIPE if capture else subprocess.DEVNULL
+    return subprocess.Popen([sys.executable, *command], cwd=ROOT, env=env, stdout=output,
+                            stderr=output, text=True)
 
 
 @pytest.fixture(scope="module")
@@ -128,7 +135,7 @@ def test_hard_kills_at_random_moments_resume_to_the_uninterrupted_metrics(tmp_pa
     history = []
     for name, make_condition in attempts:
         resume = ["--resume"] if (killed / "config.yaml").exists() else []
-        process = _train_process(_tiny(killed, **args) + resume)
+        process = _train_process(_tiny(killed, **args) + resume, capture=False)
         was_killed = _kill_when(process, make_condition())
         history.append(f"{name}: killed={was_killed}, {_progress(killed)}")
         if name.endswith("write"):
@@ -209,6 +216,11 @@ def _same(a, b):
     return all(np.array_equal(x, y) for x, y in zip(a, b, strict=True))
 
 
+# After a restore that fails, orbax's asyncio callbacks find their event loop closed.
+ORBAX_CLOSED_LOOP = "ignore:Exception ignored in:pytest.PytestUnraisableExceptionWarning"
+
+
+@pytest.mark.filterwarnings(ORBAX_CLOSED_LOOP)
 @pytest.mark.parametrize("damage", ["flip a byte", "truncate"])
 def test_damaged_array_files_never_restore_silently(finished_run, tmp_path, damage):
     """Each data file of checkpoint 4's state, damaged in turn: the restore fails with an
@@ -243,9 +255,10 @@ def test_damaged_array_files_never_restore_silently(finished_run, tmp_path, dama
     assert failures >= 1
 
 
+@pytest.mark.filterwarnings(ORBAX_CLOSED_LOOP)
 def test_arrays_that_differ_from_their_checksums_are_named(finished_run, tmp_path):
-    """Checkpoint 4's state rewritten by orbax itself with one number changed (a flip that
-    orbax cannot see): the restore names the array."""
+    """Checkpoint 4's state rewritten by orbax itself with one number changed (a change
+    that orbax's own format cannot see): the restore names the array."""
     run_dir = tmp_path / "run"
     shutil.copytree(finished_run, run_dir)
     template, _ = _pristine_state(run_dir)
@@ -322,6 +335,7 @@ def test_the_kept_checkpoints_are_configurable_and_may_change_on_resume(tmp_path
     shutil.rmtree(run_dir / "checkpoints" / "5")
     assert train.main(_tiny(run_dir, chunks=5, every=1, keep=1) + ["--resume"]) == 0
     assert _steps(run_dir) == ["5"]
+    assert load_config(run_dir / "config.yaml").train.keep_checkpoints == 1
 
 
 def test_a_run_whose_checkpoints_do_not_fit_is_refused_with_what_it_needs(

@@ -430,8 +430,7 @@ def run_members(members: Sequence[Member], resume: bool = False, progress: bool 
     if is_writer():
         for member in members:
             _check_writable(member.run_dir)
-            if not resume:
-                _write_config(member)
+            _write_config(member)  # on resume: the storage fields may have changed
     logs = [MetricsLog(member.run_dir / METRICS_FILE) for member in members]
     states, chunks_done, wall_time, best = _start_states(trainer, members, resume, logs)
     _barrier("run started")
