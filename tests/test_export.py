@@ -14,7 +14,7 @@ import pytest
 import uavdef_jax
 from uavdef_jax import evaluate, export
 from uavdef_jax.config import load_config
-from uavdef_jax.training.checkpoint import read_meta
+from uavdef_jax.training.checkpoint import read_meta, tree_checksums
 from uavdef_jax.training.runner import run_training
 from uavdef_jax.viz.curves import load_metrics
 
@@ -57,7 +57,8 @@ def test_the_policy_dir_is_small_and_self_contained(run_dir, policy_dir):
     assert meta == {
         "source_run_dir": str(run_dir), "source_checkpoint": str(best.checkpoint),
         "chunks": best.meta["chunks"], "greedy_success_rate": best.meta["greedy_success_rate"],
-        "greedy_eval_episodes": 16, "train_num_uavs": 5}
+        "greedy_eval_episodes": 16, "train_num_uavs": 5,
+        "checksums": {"policy": tree_checksums(best.actor_params)}}
 
 
 def test_the_exported_policy_acts_as_the_runs_best_policy(run_dir, policy_dir):

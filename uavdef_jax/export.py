@@ -30,7 +30,13 @@ import orbax.checkpoint as ocp
 from uavdef_jax.agents.ddpg import Params
 from uavdef_jax.config import ConfigError
 from uavdef_jax.evaluate import POLICY_DIR, LoadedPolicy, is_policy_dir, load_run_policy
-from uavdef_jax.training.checkpoint import BEST, CheckpointError, check_compatible, read_meta
+from uavdef_jax.training.checkpoint import (
+    BEST,
+    CheckpointError,
+    check_compatible,
+    read_meta,
+    tree_checksums,
+)
 from uavdef_jax.training.runner import CONFIG_FILE, METRICS_FILE, RunDirError
 from uavdef_jax.viz.curves import load_metrics
 
@@ -67,7 +73,9 @@ def export_meta(run_dir: Path, loaded: LoadedPolicy, metrics: dict[str, np.ndarr
 
 
 def save_policy(path: Path, actor_params: Params, meta: dict[str, Any]) -> None:
-    """Write the orbax checkpoint `path` with items `policy` (the actor) and `meta` (JSON)."""
+    """Write the orbax checkpoint `path` with items `policy` (the actor) and `meta` (JSON,
+    with the actor's checksums, which `evaluate` verifies)."""
+    meta = {**meta, "checksums": {"policy": tree_checksums(actor_params)}}
     with ocp.Checkpointer(ocp.CompositeCheckpointHandler()) as checkpointer:
         checkpointer.save(path.absolute(), args=ocp.args.Composite(
             policy=ocp.args.StandardSave(actor_params), meta=ocp.args.JsonSave(meta)))
