@@ -34,6 +34,7 @@ from uavdef_jax.training.checkpoint import (
     BEST,
     CheckpointError,
     check_compatible,
+    disk_bytes,
     read_meta,
     tree_checksums,
 )
@@ -146,10 +147,6 @@ def export_policy(run_dir: str | Path, out_dir: str | Path,
     return out_dir
 
 
-def _dir_size(path: Path) -> int:
-    return sum(file.stat().st_size for file in path.rglob("*") if file.is_file())
-
-
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     """The command line; argparse exits with code 2 on a malformed one."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -173,7 +170,7 @@ def main(argv: list[str] | None = None) -> int:
     greedy = meta["greedy_success_rate"]
     print(f"exported {meta['source_checkpoint']} (chunk {meta['chunks']}, greedy success "
           f"{'not logged' if greedy is None else f'{greedy:.3f}'}) to {out_dir} "
-          f"({_dir_size(out_dir) / 1024:.0f} KiB)")
+          f"({disk_bytes(out_dir) / 1024:.0f} KiB)")
     return 0
 
 
