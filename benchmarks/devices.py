@@ -27,7 +27,6 @@ from pathlib import Path  # noqa: E402
 from typing import Any  # noqa: E402
 
 import jax  # noqa: E402
-import numpy as np  # noqa: E402
 
 from benchmarks.env import _positive_int, _rate, machine_info, machine_line, write_report  # noqa: E402
 from benchmarks.train import DEFAULT_CONFIG, benchmark_overrides  # noqa: E402
@@ -88,7 +87,7 @@ class Measured:
         state = initial_state(trainer, config.train.seed)
         run = chunk_runner(config, (), batched=False)
         start = time.perf_counter()
-        self.run = run.lower((), state, iterations, np.int32(0)).compile()
+        self.run = run.lower((), state, iterations).compile()
         self.compile_s = time.perf_counter() - start
         self.state, self.done, self.times_s = state, 0, []
         while self.done < config.warmup_iterations:  # every timed iteration learns
@@ -96,7 +95,7 @@ class Measured:
 
     def call(self) -> float:
         start = time.perf_counter()
-        self.state, _ = jax.block_until_ready(self.run((), self.state, np.int32(self.done)))
+        self.state, _ = jax.block_until_ready(self.run((), self.state))
         self.done += self.iterations
         return time.perf_counter() - start
 

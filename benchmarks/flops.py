@@ -275,14 +275,13 @@ def warmup_calls(config: Config, iterations: int) -> int:
 
 def compile_run(config: Config, state: TrainState, iterations: int) -> tuple[Any, float]:
     """The CLI runner's chunk of `iterations` iterations compiled (state donated, sharded
-    over `train.num_devices`), as `run(state, first_iteration)`, and its compile seconds."""
+    over `train.num_devices`), as `run(state)`, and its compile seconds."""
     start = time.perf_counter()
-    compiled = chunk_runner(config, (), batched=False).lower(
-        (), state, iterations, np.int32(0)).compile()
+    compiled = chunk_runner(config, (), batched=False).lower((), state, iterations).compile()
     seconds = time.perf_counter() - start
 
-    def run(state, first_iteration):
-        return compiled((), state, first_iteration)
+    def run(state):
+        return compiled((), state)
 
     run.compiled = compiled
     return run, seconds
@@ -295,13 +294,12 @@ def time_iterations(run: Callable, config: Config, state: TrainState, iterations
     The `warmup_calls` are untimed; every timed call follows from the state the previous
     one returned (donated).
     """
-    times, done = [], 0
+    times = []
     for call in range(warmup_calls(config, iterations) + repeats):
         start = time.perf_counter()
-        state = jax.block_until_ready(run(state, np.int32(done))[0])
+        state = jax.block_until_ready(run(state)[0])
         if call >= warmup_calls(config, iterations):
             times.append(time.perf_counter() - start)
-        done += iterations
     return times
 
 

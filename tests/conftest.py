@@ -8,7 +8,11 @@ program (a tiny run and its resume, `train.py` in a subprocess, fixtures of
 several modules). The run therefore shares one JAX persistent compilation
 cache between its workers and their subprocesses: a directory made fresh for
 each pytest run (`JAX_COMPILATION_CACHE_DIR`, set before the workers start)
-and removed at its end, so no run reuses another's compiles.
+and removed at its end, so no run reuses another's compiles. The finished tiny
+runs that tests share (`tiny_runs.shared_run`) live in a second such directory.
+
+The slowest modules are handed to the workers first (`SLOW_MODULES`), so that
+no worker is left with one of them while the other idles at the end.
 """
 
 from __future__ import annotations
@@ -23,27 +27,41 @@ jax.config.update("jax_num_cpu_devices", 2)
 
 import pytest  # noqa: E402
 from hypothesis import HealthCheck, settings  # noqa: E402
+from tiny_runs import SHARED_RUNS_VARIABLE  # noqa: E402
 
 import uavdef_jax  # noqa: E402
 
 CACHE_VARIABLE = "JAX_COMPILATION_CACHE_DIR"
+# The run's dirs, made by the controller and inherited by the workers: variable -> prefix.
+RUN_DIRS = {CACHE_VARIABLE: "uavdef-jax-test-compiles-",
+            SHARED_RUNS_VARIABLE: "uavdef-jax-test-runs-"}
+# Modules of a minute or more on one worker (pytest --durations), slowest first.
+SLOW_MODULES = ("test_benchmarks_smoke.py", "test_faults.py", "test_sharding.py",
+                "test_train_cli.py", "test_sweep_eval.py", "test_neighbour_critic.py",
+                "test_training.py", "test_sweep.py", "test_reference.py", "test_figures.py",
+                "test_agents.py")
 
 
 def pytest_configure(config):
-    """The controller (or a run without workers) makes the run's compilation cache; the
-    workers inherit its variable, and every process points JAX at it."""
-    if not hasattr(config, "workerinput") and CACHE_VARIABLE not in os.environ:
-        config.uavdef_cache_dir = tempfile.mkdtemp(prefix="uavdef-jax-test-compiles-")
-        os.environ[CACHE_VARIABLE] = config.uavdef_cache_dir
-    if CACHE_VARIABLE in os.environ:
-        jax.config.update("jax_compilation_cache_dir", os.environ[CACHE_VARIABLE])
+    """The controller (or a run without workers) makes the run's compilation cache and
+    shared-runs dir; the workers inherit their variables, and every process points JAX
+    at the cache."""
+    if not hasattr(config, "workerinput"):
+        config.uavdef_run_dirs = [name for name in RUN_DIRS if name not in os.environ]
+        for name in config.uavdef_run_dirs:
+            os.environ[name] = tempfile.mkdtemp(prefix=RUN_DIRS[name])
+    jax.config.update("jax_compilation_cache_dir", os.environ[CACHE_VARIABLE])
 
 
 def pytest_unconfigure(config):
-    cache_dir = getattr(config, "uavdef_cache_dir", None)
-    if cache_dir is not None:
-        shutil.rmtree(cache_dir, ignore_errors=True)
-        del os.environ[CACHE_VARIABLE]
+    for name in getattr(config, "uavdef_run_dirs", []):
+        shutil.rmtree(os.environ.pop(name), ignore_errors=True)
+
+
+def pytest_collection_modifyitems(config, items):
+    """The slow modules first (`SLOW_MODULES` order), the others as collected."""
+    rank = {name: index for index, name in enumerate(SLOW_MODULES)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))
 
 settings.register_profile(
     "ci", max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow]

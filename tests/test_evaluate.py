@@ -11,27 +11,22 @@ from pathlib import Path
 import numpy as np
 import pytest
 from matplotlib.figure import Figure
+from tiny_runs import copy_run as shared_copy
+from tiny_runs import shared_run
 
 from uavdef_jax import evaluate
 from uavdef_jax.config import load_config, save_config
 from uavdef_jax.training.checkpoint import CheckpointError
-from uavdef_jax.training.runner import run_training
 from uavdef_jax.viz import curves
 
-PAPER = Path(__file__).parents[1] / "configs" / "paper.yaml"
-TINY = ["train.num_envs=8", "train.total_env_steps=800", "train.warmup_env_steps=200",
-        "train.num_chunks=2", "train.checkpoint_every_chunks=1",
-        "replay.capacity=4096", "replay.batch_size=32"]
 EPISODES = 32
 BASELINES = {"random", "pursuit", "intercept"}
 
 
 @pytest.fixture(scope="module")
 def run_dir(tmp_path_factory):
-    """A finished 2-chunk run (checkpoints 1 and 2) of the paper config, 5 UAVs."""
-    path = tmp_path_factory.mktemp("evaluate") / "run"
-    run_training(load_config(PAPER, TINY), path, progress=False)
-    return path
+    """A copy of the finished canonical tiny run (checkpoints 2 and 4), 5 UAVs."""
+    return shared_copy(shared_run("single"), tmp_path_factory.mktemp("evaluate") / "run")
 
 
 @pytest.fixture(scope="module")
@@ -64,8 +59,8 @@ def test_eval_json_holds_learned_and_baselines_on_the_same_episodes(result, run_
     assert json.loads((run_dir / "eval_5uav.json").read_text()) == written
     assert written["num_uavs"] == written["train_num_uavs"] == 5
     assert (written["episodes"], written["seed"]) == (EPISODES, 3)
-    assert written["checkpoint"] == str(run_dir / "checkpoints" / "2")
-    assert written["checkpoint_chunks"] == 2
+    assert written["checkpoint"] == str(run_dir / "checkpoints" / "4")
+    assert written["checkpoint_chunks"] == 4
     check_summary(written["learned"], EPISODES)
     assert set(written["baselines"]) == set(written["comparison"]) == BASELINES
     laws = {name: s["episodes"] for name, s in written["learned"]["per_guidance"].items()}
@@ -89,7 +84,7 @@ def test_figures_are_written(result, run_dir):
 def test_cli_evaluates_another_swarm_size_from_a_given_checkpoint(result, run_dir, tmp_path,
                                                                   capsys):
     run = copy_run(run_dir, tmp_path, with_eval=True)
-    checkpoint = run / "checkpoints" / "1"
+    checkpoint = run / "checkpoints" / "2"
     code = evaluate.main(["--run-dir", str(run), "--num-uavs", "2", "--episodes", "16",
                           "--checkpoint", str(checkpoint), "--no-figures", "--baselines"])
     assert code == 0
@@ -98,7 +93,7 @@ def test_cli_evaluates_another_swarm_size_from_a_given_checkpoint(result, run_di
     written = json.loads((run / "eval_2uav.json").read_text())
     assert json.loads((run / "eval.json").read_text()) == written
     assert (written["num_uavs"], written["train_num_uavs"], written["episodes"]) == (2, 5, 16)
-    assert written["checkpoint"] == str(checkpoint) and written["checkpoint_chunks"] == 1
+    assert written["checkpoint"] == str(checkpoint) and written["checkpoint_chunks"] == 2
     assert written["baselines"] == written["comparison"] == {}
     check_summary(written["learned"], 16)
     assert json.loads((run / "eval_5uav.json").read_text())["num_uavs"] == 5
@@ -124,7 +119,7 @@ def _remove_checkpoints(run: Path) -> None:
 
 
 def _remove_policy_item(run: Path) -> None:
-    shutil.rmtree(run / "checkpoints" / "2" / "policy")
+    shutil.rmtree(run / "checkpoints" / "4" / "policy")
 
 
 def _remove_config(run: Path) -> None:

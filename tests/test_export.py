@@ -10,27 +10,21 @@ from pathlib import Path
 import jax
 import numpy as np
 import pytest
+from tiny_runs import copy_run, shared_run
 
 import uavdef_jax
 from uavdef_jax import evaluate, export
-from uavdef_jax.config import load_config
+from uavdef_jax.config import load_config, save_config
 from uavdef_jax.training.checkpoint import read_meta, tree_checksums
-from uavdef_jax.training.runner import run_training
 from uavdef_jax.viz.curves import load_metrics
 
-DEFAULT = Path(__file__).parents[1] / "configs" / "default.yaml"
-TINY = ["train.num_envs=8", "train.total_env_steps=800", "train.warmup_env_steps=200",
-        "train.num_chunks=2", "train.checkpoint_every_chunks=1",
-        "train.greedy_eval_episodes=16", "replay.capacity=4096", "replay.batch_size=32"]
 MAX_BYTES = 600_000  # the policy dir is meant to be committed
 
 
 @pytest.fixture(scope="module")
 def run_dir(tmp_path_factory):
-    """A finished 2-chunk run (checkpoints 1 and 2, a best policy) of the default config."""
-    path = tmp_path_factory.mktemp("export") / "run"
-    run_training(load_config(DEFAULT, TINY), path, progress=False)
-    return path
+    """A copy of the finished canonical tiny run (checkpoints 2 and 4, a best policy)."""
+    return copy_run(shared_run("single"), tmp_path_factory.mktemp("export") / "run")
 
 
 @pytest.fixture(scope="module")
@@ -77,13 +71,13 @@ def test_the_exported_policy_acts_as_the_runs_best_policy(run_dir, policy_dir):
 
 
 def test_a_given_checkpoint_records_the_greedy_success_logged_at_its_chunk(run_dir, tmp_path):
-    out = export.export_policy(run_dir, tmp_path / "chunk1", run_dir / "checkpoints" / "1")
+    out = export.export_policy(run_dir, tmp_path / "chunk2", run_dir / "checkpoints" / "2")
     meta = read_meta(out / "policy")
-    assert meta["chunks"] == 1
+    assert meta["chunks"] == 2
     assert meta["greedy_success_rate"] == load_metrics(run_dir / "metrics.csv")[
-        "greedy_success_rate"][0]
+        "greedy_success_rate"][1]
     latest = export.export_policy(run_dir, tmp_path / "latest", checkpoint=None)
-    assert read_meta(latest / "policy")["source_checkpoint"] == str(run_dir / "checkpoints" / "2")
+    assert read_meta(latest / "policy")["source_checkpoint"] == str(run_dir / "checkpoints" / "4")
 
 
 def test_evaluate_a_policy_dir_without_the_run_writes_to_out(policy_dir, tmp_path, capsys):
@@ -188,8 +182,8 @@ def _bad_config(policy: Path) -> None:
 
 
 def _narrow_config(policy: Path) -> None:
-    text = (policy / "config.yaml").read_text()
-    (policy / "config.yaml").write_text(text.replace("- 300\n", "- 30\n", 1))
+    save_config(load_config(policy / "config.yaml", ["agent.actor_hidden=[8, 8]"]),
+                policy / "config.yaml")
 
 
 @pytest.mark.parametrize(("damage", "argv", "message"), [

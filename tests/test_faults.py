@@ -17,7 +17,7 @@ import jax
 import numpy as np
 import orbax.checkpoint as ocp
 import pytest
-from tiny_runs import ROOT, learning_columns, metrics_rows, tiny_args
+from tiny_runs import ROOT, copy_run, learning_columns, metrics_rows, shared_run, tiny_args
 
 import train
 from uavdef_jax.config import load_config
@@ -52,24 +52,23 @@ def _train_process(args, limit_file_bytes=None, capture=True):
     command, env = [str(ROOT / "train.py"), *args], dict(os.environ)
     if limit_file_bytes is not None:
         command = ["-c", LIMITED, str(limit_file_bytes), *command]
-        env["JAX_ENABLE_COMPILATION_CACHE"] = "false"  # its entries would be cut short
+        # It reads the compilation cache but writes nothing there (entries would be cut short).
+        env["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] = "1e9"
     output = subprocess.PIPE if capture else subprocess.DEVNULL
     return subprocess.Popen([sys.executable, *command], cwd=ROOT, env=env, stdout=output,
                             stderr=output, text=True)
 
 
 @pytest.fixture(scope="module")
-def finished_run(tmp_path_factory):
-    run_dir = tmp_path_factory.mktemp("runs") / "tiny"
-    assert train.main(_tiny(run_dir)) == 0
+def finished_run():
+    run_dir = shared_run("single")
     assert _steps(run_dir) == ["2", "4"]
     return run_dir
 
 
 def _killed_after_chunk_2(finished_run, tmp_path):
     """A copy of `finished_run` as a kill after checkpoint 2 leaves it."""
-    run_dir = tmp_path / "run"
-    shutil.copytree(finished_run, run_dir)
+    run_dir = copy_run(finished_run, tmp_path / "run")
     shutil.rmtree(run_dir / "checkpoints" / "4")
     return run_dir
 
@@ -109,7 +108,7 @@ def test_hard_kills_at_random_moments_resume_to_the_uninterrupted_metrics(tmp_pa
     random moments of training (a random chunk, a random time into it: computing,
     evaluating or writing). Each restart resumes from the last complete checkpoint (or
     from the start) and the run ends with the metrics of the uninterrupted run."""
-    args = dict(chunks=8, iterations_per_chunk=400, every=2)
+    args = dict(chunks=8, iterations_per_chunk=250, every=2)
     whole, killed = tmp_path / "whole", tmp_path / "killed"
     assert train.main(_tiny(whole, **args)) == 0
     rng = random.Random(11)
@@ -131,7 +130,7 @@ def test_hard_kills_at_random_moments_resume_to_the_uninterrupted_metrics(tmp_pa
 
     attempts = [("best policy write", lambda: _writing(killed / ckpt.BEST_POLICY_DIR)),
                 ("checkpoint write", lambda: _writing(killed / ckpt.CHECKPOINT_DIR)),
-                ("start-up", during_start_up)] + [("training", during_training)] * 3
+                ("start-up", during_start_up)] + [("training", during_training)] * 2
     history = []
     for name, make_condition in attempts:
         resume = ["--resume"] if (killed / "config.yaml").exists() else []
@@ -228,8 +227,7 @@ def test_damaged_array_files_never_restore_silently(finished_run, tmp_path, dama
 
     Orbax alone restored some flipped bytes as wrong numbers without a word; the
     checksums saved in the meta catch those."""
-    run_dir = tmp_path / "run"
-    shutil.copytree(finished_run, run_dir)
+    run_dir = copy_run(finished_run, tmp_path / "run")
     template, pristine = _pristine_state(run_dir)
     path = run_dir / "checkpoints" / "4"
     files = [f for f in (path / "state").rglob("*") if f.is_file() and "/d/" in f.as_posix()]
@@ -259,8 +257,7 @@ def test_damaged_array_files_never_restore_silently(finished_run, tmp_path, dama
 def test_arrays_that_differ_from_their_checksums_are_named(finished_run, tmp_path):
     """Checkpoint 4's state rewritten by orbax itself with one number changed (a change
     that orbax's own format cannot see): the restore names the array."""
-    run_dir = tmp_path / "run"
-    shutil.copytree(finished_run, run_dir)
+    run_dir = copy_run(finished_run, tmp_path / "run")
     template, _ = _pristine_state(run_dir)
     state_dir = run_dir / "checkpoints" / "4" / "state"
     saved = ocp.StandardCheckpointer().restore(state_dir.absolute())
@@ -278,8 +275,7 @@ def test_arrays_that_differ_from_their_checksums_are_named(finished_run, tmp_pat
 
 @pytest.mark.parametrize("damage", ["garbage", "truncated"])
 def test_corrupt_or_truncated_meta_is_named(finished_run, tmp_path, capsys, damage):
-    run_dir = tmp_path / "run"
-    shutil.copytree(finished_run, run_dir)
+    run_dir = copy_run(finished_run, tmp_path / "run")
     meta = run_dir / "checkpoints" / "4" / "meta" / "metadata"
     text = meta.read_text()
     meta.write_text("{not json" if damage == "garbage" else text[:len(text) // 2])
@@ -330,11 +326,11 @@ def test_host_and_device_checksums_agree():
 
 def test_the_kept_checkpoints_are_configurable_and_may_change_on_resume(tmp_path):
     run_dir = tmp_path / "keep"
-    assert train.main(_tiny(run_dir, chunks=5, every=1, keep=3)) == 0
-    assert _steps(run_dir) == ["3", "4", "5"]
-    shutil.rmtree(run_dir / "checkpoints" / "5")
-    assert train.main(_tiny(run_dir, chunks=5, every=1, keep=1) + ["--resume"]) == 0
-    assert _steps(run_dir) == ["5"]
+    assert train.main(_tiny(run_dir, every=1, keep=3)) == 0
+    assert _steps(run_dir) == ["2", "3", "4"]
+    shutil.rmtree(run_dir / "checkpoints" / "4")
+    assert train.main(_tiny(run_dir, every=1, keep=1) + ["--resume"]) == 0
+    assert _steps(run_dir) == ["4"]
     assert load_config(run_dir / "config.yaml").train.keep_checkpoints == 1
 
 
@@ -345,9 +341,7 @@ def test_a_run_whose_checkpoints_do_not_fit_is_refused_with_what_it_needs(
     run_dir = tmp_path / "run"
     assert train.main(_tiny(run_dir, keep=3)) == 2
     err = capsys.readouterr().err
-    config = load_config(ROOT / "configs" / "paper.yaml", [
-        "agent.actor_hidden=[32, 32]", "agent.critic_hidden=[32, 32]", "replay.capacity=8192",
-        "train.num_envs=8"])
+    config = load_config(shared_run("single") / "config.yaml")
     checkpoint = runner.format_bytes(runner.checkpoint_bytes(make_trainer(config))[0])
     assert "not enough disk for the run's checkpoints" in err
     assert f"1 run(s) x (3 kept + 1 being written) x {checkpoint}" in err

@@ -11,22 +11,17 @@ import jax
 import numpy as np
 import pytest
 from PIL import Image
+from tiny_runs import copy_run, shared_run
 
 import uavdef_jax
 from uavdef_jax.baselines import get_policy
-from uavdef_jax.config import load_config
 from uavdef_jax.evaluation import Trajectory
 from uavdef_jax.experiments import figures
 from uavdef_jax.export import export_policy
-from uavdef_jax.training.runner import run_training
 from uavdef_jax.viz.animation import animate_trajectory, frame_indices, shots_between
 from uavdef_jax.viz.results import plot_swarm_size, seed_band, time_to_threshold
 
 CONFIG = Path(__file__).parents[1] / "configs" / "default.yaml"
-TINY = ["train.num_envs=8", "train.total_env_steps=600", "train.warmup_env_steps=80",
-        "train.num_chunks=3", "train.greedy_eval_episodes=8",
-        "agent.actor_hidden=[16, 16]", "agent.critic_hidden=[16, 16]",
-        "replay.capacity=1024", "replay.batch_size=16"]
 EXPECTED = {
     "episode_reward.png", "success_rate.png", "sample_efficiency.png", "layer_stats_actor.png",
     "layer_stats_critic.png", "swarm_size.png", "episode_5uav.gif", "time_to_threshold.md",
@@ -63,9 +58,8 @@ def fake_sweep_eval(sizes=(5, 10, 30), seeds=(0, 1)) -> dict:
 
 @pytest.fixture(scope="module")
 def sweep(tmp_path_factory):
-    """A finished 3-chunk sweep of seeds 0 and 1 (tiny networks) with a fake sweep_eval.json."""
-    path = tmp_path_factory.mktemp("figures") / "sweep"
-    run_training(load_config(CONFIG, TINY), path, progress=False, seeds=[0, 1])
+    """A copy of the canonical tiny run of seeds 0 and 1, with a fake sweep_eval.json."""
+    path = copy_run(shared_run("seeds"), tmp_path_factory.mktemp("figures") / "sweep")
     (path / figures.SWEEP_EVAL_FILE).write_text(json.dumps(fake_sweep_eval()))
     return path
 

@@ -7,27 +7,22 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from tiny_runs import copy_run, shared_run
 
 from uavdef_jax.config import load_config
 from uavdef_jax.evaluate import evaluate_run
 from uavdef_jax.evaluation.stats import seed_spread, student_t_975
 from uavdef_jax.experiments import sweep_eval
 from uavdef_jax.experiments.sweep import load_sweep
-from uavdef_jax.training.runner import run_training
 
 DEFAULT = Path(__file__).parents[1] / "configs" / "default.yaml"
 ABLATIONS = Path(__file__).parents[1] / "configs" / "sweeps" / "ablations.yaml"
-TINY = ["train.num_envs=8", "train.total_env_steps=400", "train.warmup_env_steps=80",
-        "train.num_chunks=2", "train.greedy_eval_episodes=8",
-        "agent.actor_hidden=[16, 16]", "agent.critic_hidden=[16, 16]",
-        "replay.capacity=1024", "replay.batch_size=16"]
 
 
 @pytest.fixture(scope="module")
 def sweep(tmp_path_factory):
-    path = tmp_path_factory.mktemp("sweep") / "tiny"
-    run_training(load_config(DEFAULT, TINY), path, progress=False, seeds=[0, 3])
-    return path
+    """A copy of the canonical tiny run of seeds 0 and 1."""
+    return copy_run(shared_run("seeds"), tmp_path_factory.mktemp("sweep") / "tiny")
 
 
 def test_student_t_quantiles():
@@ -58,18 +53,18 @@ def test_each_seed_scores_as_the_single_run_evaluator_and_the_sweep_aggregates(s
     table = capsys.readouterr().out
     assert "| 5 | 24 |" in table and "| 7 | 24 |" in table and "pursuit" in table
     result = json.loads((sweep / sweep_eval.SWEEP_EVAL_FILE).read_text())
-    assert result["seeds"] == [0, 3] and list(result["sizes"]) == ["5", "7"]
+    assert result["seeds"] == [0, 1] and list(result["sizes"]) == ["5", "7"]
     for size in ("5", "7"):
         assert result["sizes"][size]["episodes"] == 24
         entry = result["sizes"][size]
-        rates = [entry["seeds"][s]["success_rate"] for s in ("0", "3")]
+        rates = [entry["seeds"][s]["success_rate"] for s in ("0", "1")]
         assert entry["mean_success"] == pytest.approx(np.mean(rates))
         assert entry["pooled"]["episodes"] == 48
         assert entry["pooled"]["outcomes"]["enemy_destroyed"] == round(24 * sum(rates))
         assert set(result["baselines"][size]) == {"pursuit"}
-    single = evaluate_run(sweep / "seed_3", num_uavs=7, episodes=24, checkpoint="best",
+    single = evaluate_run(sweep / "seed_1", num_uavs=7, episodes=24, checkpoint="best",
                           figures=False, baselines=["pursuit"])
-    assert single["learned"] == result["sizes"]["7"]["seeds"]["3"]
+    assert single["learned"] == result["sizes"]["7"]["seeds"]["1"]
     assert single["baselines"]["pursuit"] == result["baselines"]["7"]["pursuit"]
 
 

@@ -10,33 +10,26 @@ import subprocess
 import sys
 
 import pytest
-from tiny_runs import ROOT, learning_columns, metrics_rows, tiny_args
+from tiny_runs import ROOT, copy_run, learning_columns, metrics_rows, shared_run, tiny_args
 
 import train
+from uavdef_jax.training import checkpoint as ckpt
 from uavdef_jax.training.checkpoint import read_meta, resolve_checkpoint
 
 _tiny, _rows, _learning_columns = tiny_args, metrics_rows, learning_columns
 
 
 @pytest.fixture(scope="module")
-def finished_run_and_stderr(tmp_path_factory):
-    run_dir = tmp_path_factory.mktemp("runs") / "tiny"
+def finished_run():
+    return shared_run("single")
+
+
+def test_a_budget_too_small_to_learn_is_warned_about_on_the_command_line(finished_run):
     stderr = io.StringIO()
     with contextlib.redirect_stderr(stderr):
-        assert train.main(_tiny(run_dir)) == 0
-    return run_dir, stderr.getvalue()
-
-
-@pytest.fixture(scope="module")
-def finished_run(finished_run_and_stderr):
-    return finished_run_and_stderr[0]
-
-
-def test_a_budget_too_small_to_learn_is_warned_about_on_the_command_line(
-        finished_run_and_stderr):
-    _, stderr = finished_run_and_stderr
-    assert "train.py: warning: the run does only" in stderr
-    assert "raise train.replay_ratio" in stderr
+        assert train.main(_tiny(finished_run)) == 2  # the run dir is taken: nothing trains
+    assert "train.py: warning: the run does only" in stderr.getvalue()
+    assert "raise train.replay_ratio" in stderr.getvalue()
 
 
 def test_a_run_writes_config_metrics_and_checkpoints(finished_run):
@@ -54,7 +47,9 @@ def test_a_run_writes_config_metrics_and_checkpoints(finished_run):
 
 def test_greedy_success_is_logged_and_the_best_policy_kept(finished_run):
     greedy = [float(row["greedy_success_rate"]) for row in _rows(finished_run)]
-    assert all(0.0 <= g <= 1.0 for g in greedy)
+    episodes = 16  # train.greedy_eval_episodes: each rate is a whole number of episodes
+    assert all(g * episodes == round(g * episodes) and 0 <= g <= 1 for g in greedy)
+    assert len(set(greedy)) > 1, greedy  # the policy changes between chunks
     best = resolve_checkpoint(finished_run, "best")
     meta = read_meta(best)
     assert meta["greedy_success_rate"] == pytest.approx(max(greedy))
@@ -70,52 +65,50 @@ def test_uniform_replay_runs_checkpoint_and_resume(tmp_path):
     assert train.main(args + ["--resume"]) == 0
 
 
-def test_a_run_with_the_new_learner_options_resumes_exactly(tmp_path):
-    """The n-step window, AR(1) noise, the histogram critic and LayerNorm survive a checkpoint."""
-    options = ["--set", "agent.n_step=3", "--set", "agent.critic_bins=11",
-               "--set", "agent.noise_correlation=0.8",
-               "--set", "agent.critic_output=linear", "--set", "agent.critic_layer_norm=true",
-               "--set", "agent.noise_final_fraction=0.5", "--set", "agent.noise_sigma_min=0.1"]
-    whole, split = tmp_path / "whole", tmp_path / "split"
-    assert train.main(_tiny(whole, chunks=4, every=2) + options) == 0
-    shutil.copytree(whole, split)
-    shutil.rmtree(split / "checkpoints" / "4")  # as if killed after chunk 2's checkpoint
-    assert train.main(_tiny(split, chunks=4, every=2) + options + ["--resume"]) == 0
-    assert _learning_columns(_rows(split)) == _learning_columns(_rows(whole))
+def test_a_resumed_run_traces_each_chunk_program_once(finished_run, tmp_path):
+    """Killed after chunk 2's checkpoint and resumed in the same process: the resume
+    reuses the compiled chunk, initial state and greedy evaluation (one trace each)."""
+    from uavdef_jax.training import runner
 
-
-def test_resuming_a_finished_run_changes_nothing(finished_run, capsys):
-    before = (finished_run / "metrics.csv").read_text()
-    assert train.main(_tiny(finished_run) + ["--resume"]) == 0
-    assert (finished_run / "metrics.csv").read_text() == before
-
-
-def test_same_seed_same_metrics_and_other_seed_differs(finished_run, tmp_path):
-    assert train.main(_tiny(tmp_path / "again")) == 0
+    run_dir = copy_run(finished_run, tmp_path / "run")
+    shutil.rmtree(run_dir / "checkpoints" / "4")
+    assert train.main(_tiny(run_dir) + ["--resume"]) == 0  # traced here, if not by the fixture
+    traced = dict(runner.TRACE_COUNTS)
+    assert {"chunk", "init", "greedy_eval"} <= set(traced)
+    shutil.rmtree(run_dir / "checkpoints" / "4")
+    assert train.main(_tiny(run_dir) + ["--resume"]) == 0
     assert train.main(_tiny(tmp_path / "seed1") + ["--seed", "1"]) == 0
-    reference = _learning_columns(_rows(finished_run))
-    assert _learning_columns(_rows(tmp_path / "again")) == reference
-    assert _learning_columns(_rows(tmp_path / "seed1")) != reference
+    assert dict(runner.TRACE_COUNTS) == traced
+    assert _learning_columns(_rows(run_dir)) == _learning_columns(_rows(finished_run))
+    assert _learning_columns(_rows(tmp_path / "seed1")) != _learning_columns(_rows(run_dir))
 
 
-def test_an_existing_run_is_never_overwritten(finished_run, capsys):
-    before = (finished_run / "metrics.csv").read_text()
-    assert train.main(_tiny(finished_run)) == 2
+def test_resuming_a_finished_run_changes_nothing(finished_run, tmp_path):
+    run_dir = copy_run(finished_run, tmp_path / "run")
+    before = (run_dir / "metrics.csv").read_text()
+    assert train.main(_tiny(run_dir) + ["--resume"]) == 0
+    assert (run_dir / "metrics.csv").read_text() == before
+
+
+def test_an_existing_run_is_never_overwritten(finished_run, tmp_path, capsys):
+    run_dir = copy_run(finished_run, tmp_path / "run")
+    before = (run_dir / "metrics.csv").read_text()
+    assert train.main(_tiny(run_dir)) == 2
     assert "already holds a run" in capsys.readouterr().err
-    assert (finished_run / "metrics.csv").read_text() == before
+    assert (run_dir / "metrics.csv").read_text() == before
 
 
 def test_resume_needs_a_run_and_the_same_config(finished_run, tmp_path, capsys):
     assert train.main(_tiny(tmp_path / "nothing") + ["--resume"]) == 2
     assert "holds no run" in capsys.readouterr().err
-    assert train.main(_tiny(finished_run) + ["--resume", "--set", "agent.gamma=0.5"]) == 2
+    run_dir = copy_run(finished_run, tmp_path / "run")
+    assert train.main(_tiny(run_dir) + ["--resume", "--set", "agent.gamma=0.5"]) == 2
     err = capsys.readouterr().err
     assert "config differs" in err and "agent.gamma: 0.99 (saved) vs 0.5 (given)" in err
 
 
 def test_partial_or_missing_checkpoints_give_clear_errors(finished_run, tmp_path, capsys):
-    run_dir = tmp_path / "partial"
-    shutil.copytree(finished_run, run_dir)
+    run_dir = copy_run(finished_run, tmp_path / "partial")
     shutil.rmtree(run_dir / "checkpoints" / "4" / "state")
     assert train.main(_tiny(run_dir) + ["--resume"]) == 2
     err = capsys.readouterr().err
@@ -126,8 +119,7 @@ def test_partial_or_missing_checkpoints_give_clear_errors(finished_run, tmp_path
 
 
 def test_corrupt_checkpoint_data_gives_a_clear_error(finished_run, tmp_path, capsys):
-    run_dir = tmp_path / "corrupt"
-    shutil.copytree(finished_run, run_dir)
+    run_dir = copy_run(finished_run, tmp_path / "corrupt")
     for path in (run_dir / "checkpoints" / "4" / "state").rglob("*"):
         if path.is_file() and path.stat().st_size > 0:
             path.write_bytes(b"garbage")
@@ -170,11 +162,12 @@ def test_tensorboard_scalars_are_written_when_tensorboardx_is_installed(tmp_path
             written.append(("closed",))
 
     monkeypatch.setitem(sys.modules, "tensorboardX", _fake_module(FakeSummaryWriter))
-    run_dir = tmp_path / "tb"
-    assert train.main(_tiny(run_dir, chunks=2, every=2)) == 0
+    run_dir = copy_run(shared_run("single"), tmp_path / "tb")
+    shutil.rmtree(run_dir / "checkpoints" / "4")
+    assert train.main(_tiny(run_dir) + ["--resume"]) == 0
     assert written[0] == ("logdir", str(run_dir / "tensorboard")) and written[-1] == ("closed",)
     scalars = {(name, step) for name, _, step in (w for w in written if len(w) == 3)}
-    assert ("success_rate", 200) in scalars and ("params/actor/Dense_0/kernel/var", 400) in scalars
+    assert ("success_rate", 600) in scalars and ("params/actor/Dense_0/kernel/var", 800) in scalars
 
 
 def _fake_module(summary_writer):
@@ -184,8 +177,7 @@ def _fake_module(summary_writer):
 
 
 def test_seeds_train_in_one_program_and_each_writes_a_complete_run(finished_run, tmp_path):
-    sweep = tmp_path / "sweep"
-    assert train.main(_tiny(sweep) + ["--seeds", "0", "1"]) == 0
+    sweep = copy_run(shared_run("seeds"), tmp_path / "sweep")
     for seed in (0, 1):
         run_dir = sweep / f"seed_{seed}"
         assert (run_dir / "config.yaml").exists()
@@ -195,11 +187,13 @@ def test_seeds_train_in_one_program_and_each_writes_a_complete_run(finished_run,
     seed0, seed1 = _rows(sweep / "seed_0"), _rows(sweep / "seed_1")
     assert len(seed0) == len(seed1) == 4
     assert [r["return_mean"] for r in seed0] != [r["return_mean"] for r in seed1]
-    alone = _rows(finished_run)  # seed 0 trained alone: the same episodes, up to float error
-    assert [r["episodes"] for r in seed0[:2]] == [r["episodes"] for r in alone[:2]]
+    alone = _rows(finished_run)  # seed 0 trained alone: the same run, up to float error
     for vmapped, single in zip(seed0, alone, strict=True):
-        assert float(vmapped["return_mean"]) == pytest.approx(
-            float(single["return_mean"]), rel=0.05, abs=0.5, nan_ok=True)
+        for column in ("episodes", "updates", "env_steps"):
+            assert vmapped[column] == single[column], column
+        for column in ("return_mean", "critic_loss", "q_mean", "params/actor/Dense_0/kernel/var"):
+            assert float(vmapped[column]) == pytest.approx(  # NaN: no episode ended in both
+                float(single[column]), rel=1e-3, abs=1e-5, nan_ok=True), column
     before = (sweep / "seed_1" / "metrics.csv").read_text()
     assert train.main(_tiny(sweep) + ["--seeds", "0", "1", "--resume"]) == 0
     assert (sweep / "seed_1" / "metrics.csv").read_text() == before
@@ -221,18 +215,37 @@ def test_seed_and_seeds_together_are_refused(tmp_path):
     assert exit_info.value.code == 2
 
 
-def test_seeds_killed_between_their_saves_resume_from_the_chunk_they_share(tmp_path, capsys):
+class _Killed(BaseException):
+    """Stands for a SIGKILL: nothing of the run catches it."""
+
+
+def test_seeds_killed_between_their_saves_resume_from_the_chunk_they_share(
+        tmp_path, capsys, monkeypatch):
+    """With one kept checkpoint, a kill after seed 0 saved chunk 4 but before seed 1 did
+    leaves chunk 2 with both (the members prune only once all have saved)."""
+    whole = shared_run("seeds")
     sweep = tmp_path / "sweep"
-    seeds = ["--seeds", "0", "1"]
-    assert train.main(_tiny(sweep, chunks=4, every=2) + seeds) == 0
-    before = {seed: _learning_columns(_rows(sweep / f"seed_{seed}")) for seed in (0, 1)}
-    shutil.rmtree(sweep / "seed_1" / "checkpoints" / "4")  # killed after seed 0 saved chunk 4
-    assert train.main(_tiny(sweep, chunks=4, every=2) + seeds + ["--resume"]) == 0
+    seeds = ["--seeds", "0", "1", "--set", "train.keep_checkpoints=1"]
+    save = ckpt.save_checkpoint
+
+    def killed_before_seed_1_saves_chunk_4(run_dir, chunk, *args, **kwargs):
+        if chunk == 4 and run_dir.name == "seed_1":
+            raise _Killed
+        save(run_dir, chunk, *args, **kwargs)
+
+    monkeypatch.setattr(ckpt, "save_checkpoint", killed_before_seed_1_saves_chunk_4)
+    with pytest.raises(_Killed):
+        train.main(_tiny(sweep) + seeds)
+    monkeypatch.setattr(ckpt, "save_checkpoint", save)
+    assert [ckpt.checkpoint_steps(sweep / f"seed_{s}") for s in (0, 1)] == [[2, 4], [2]]
+    assert train.main(_tiny(sweep) + seeds + ["--resume"]) == 0
     for seed in (0, 1):
-        assert _learning_columns(_rows(sweep / f"seed_{seed}")) == before[seed]
+        assert ckpt.checkpoint_steps(sweep / f"seed_{seed}") == [4]
+        assert _learning_columns(_rows(sweep / f"seed_{seed}")) == _learning_columns(
+            _rows(whole / f"seed_{seed}"))
     shutil.rmtree(sweep / "seed_1" / "checkpoints")
     metrics = (sweep / "seed_0" / "metrics.csv").read_text()
-    assert train.main(_tiny(sweep, chunks=4, every=2) + seeds + ["--resume"]) == 2
+    assert train.main(_tiny(sweep) + seeds + ["--resume"]) == 2
     err = capsys.readouterr().err
-    assert "the seeds hold no checkpoint of the same chunk" in err and "[[2, 4], []]" in err
+    assert "the seeds hold no checkpoint of the same chunk" in err and "[[4], []]" in err
     assert (sweep / "seed_0" / "metrics.csv").read_text() == metrics

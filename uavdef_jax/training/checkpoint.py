@@ -196,9 +196,9 @@ def _save(run_dir: Path, subdir: str, chunk: int, max_to_keep: int,
 
 
 def save_checkpoint(run_dir: Path, chunk: int, state: Any, policy_params: Any,
-                    meta: dict[str, Any], keep: int) -> None:
+                    meta: dict[str, Any], keep: int | None) -> None:
     """Write checkpoint number `chunk` (blocks until it is complete on disk), keeping
-    the newest `keep` checkpoints.
+    the newest `keep` checkpoints (None: every one, to `prune_checkpoints` later).
 
     `policy_params` are the actor parameters saved as the ``policy`` item (the
     online actor, or its moving average). A checkpoint of the same number that
@@ -225,6 +225,13 @@ def save_best_policy(run_dir: Path, chunk: int, actor_params: Any,
     meta = {**meta, "checksums": {"policy": tree_checksums(actor_params)}}
     _save(run_dir, BEST_POLICY_DIR, chunk, 1, {
         "policy": ocp.args.StandardSave(actor_params), "meta": ocp.args.JsonSave(meta)})
+
+
+def prune_checkpoints(run_dir: Path, keep: int) -> None:
+    """Delete all but the newest `keep` complete checkpoints of a run."""
+    with _manager(run_dir, create=False) as manager:
+        for step in sorted(manager.all_steps())[:-keep]:
+            manager.delete(step)
 
 
 def checkpoint_steps(run_dir: Path, subdir: str = CHECKPOINT_DIR) -> list[int]:

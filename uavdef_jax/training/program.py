@@ -62,8 +62,19 @@ from uavdef_jax.training.nstep import Step, n_step_transition, one_step_transiti
 from uavdef_jax.training.sharding import device_layout, device_view, local_view, state_specs
 
 NUM_GUIDANCE_LAWS = 2
-TARGET_NOISE_STREAM = 1  # folded into each update's key for target policy smoothing
 NUM_OUTCOMES = len(OUTCOME_NAMES)
+
+
+class UpdateKeys(NamedTuple):
+    """The independent keys of one gradient update, split from its key."""
+
+    sample: jax.Array  # the replay sample (the sum-tree draws, or the uniform indices)
+    target_noise: jax.Array  # target policy smoothing (TD3)
+
+
+def update_keys(key: jax.Array) -> UpdateKeys:
+    """Split an update's key once into its named streams: no two draws share bits."""
+    return UpdateKeys(*jax.random.split(key))
 
 
 @struct.dataclass
@@ -207,9 +218,11 @@ class Trainer:
 
         Returns the advanced state and (transitions [T, E, N, ...], episode
         metrics summed over the cycles). With `n_step` n > 1 the transition of
-        a cycle is the n-step one that starts n - 1 cycles earlier; the first
-        n - 1 cycles of a run, whose windows are not yet full, store their
-        1-step transitions instead. The unit exploration noise advances as an
+        a cycle is the n-step one that starts n - 1 cycles earlier. The first
+        n - 1 cycles of a run, whose windows are not yet full, store their own
+        1-step transitions; the steps they start are stored again, as n-step
+        transitions, once the window fills (so each of those steps is stored
+        twice, every later one once). The unit exploration noise advances as an
         AR(1) process carried in `state.noise` (`noise_correlation` 0: white noise,
         the draws of `add_exploration_noise`).
         With `critic_neighbour_actions` each transition also carries its
@@ -304,10 +317,10 @@ class Trainer:
         def one_update(carry, inputs):
             agent_state, replay_state = carry
             update_key, update_index = inputs
-            sample = self.replay.sample(replay_state, update_key, beta)
+            keys = update_keys(update_key)
+            sample = self.replay.sample(replay_state, keys.sample, beta)
             agent_state, td, metrics = self.agent.update(
-                agent_state, sample.experience, sample.weights,
-                jax.random.fold_in(update_key, TARGET_NOISE_STREAM), update_index)
+                agent_state, sample.experience, sample.weights, keys.target_noise, update_index)
             replay_state = self.replay.update_priorities(replay_state, sample.indices,
                                                          jnp.abs(td) + eps)
             return (agent_state, replay_state), metrics
@@ -420,13 +433,16 @@ class Trainer:
         return play_first_episodes(self.env, act, self.env_params, key, num_episodes, mesh)[0]
 
     def run_iterations(self, state: TrainState, num_iterations: int,
-                       first_iteration: jax.Array | int = 0):
+                       first_iteration: jax.Array | int | None = None):
         """`num_iterations` iterations in one `lax.scan`; metrics stacked [num_iterations].
 
-        `first_iteration` is the run's index of the first of them (it must equal
-        `state.iteration`); it is an argument, not read from the state, so that
-        it stays unbatched when the state is vmapped over seeds.
+        The run's position is `state.iteration`. Under `vmap` over seeds pass it
+        as `first_iteration` too, unbatched (every member is at the same
+        iteration), so that the schedules' branches stay branches;
+        `iterations_program` does so itself.
         """
+        if first_iteration is None:
+            first_iteration = state.iteration
         indices = jnp.asarray(first_iteration, jnp.int32) + jnp.arange(num_iterations,
                                                                         dtype=jnp.int32)
         return jax.lax.scan(self.iteration, state, indices)
@@ -487,15 +503,18 @@ def all_devices_metrics(metrics: IterationMetrics) -> IterationMetrics:
 
 def iterations_program(build_trainer: Callable[[Any], Trainer], num_devices: int,
                        batched: bool):
-    """`run(values, state, num_iterations, first_iteration) -> (state, stacked metrics)`.
+    """`run(values, state, num_iterations) -> (state, stacked metrics)`.
 
-    Traceable (jit it with `num_iterations` static). `build_trainer(values)`
-    makes the trainer inside the trace, from the (possibly traced) `values`.
-    With `batched`, `values` and `state` carry a leading member axis (vmapped).
+    Traceable (jit it with `num_iterations` static). The run continues from
+    `state.iteration` (with `batched`, member 0's: the members advance
+    together), passed down unbatched. `build_trainer(values)` makes the
+    trainer inside the trace, from the (possibly traced) `values`. With
+    `batched`, `values` and `state` carry a leading member axis (vmapped).
     With `num_devices` D > 1 the state is in the device layout and the run is
     one `shard_map` over the first D devices (`uavdef_jax.training.sharding`).
     """
-    def run(values, state, num_iterations: int, first_iteration):
+    def run(values, state, num_iterations: int):
+        first_iteration = state.iteration[0] if batched else state.iteration
         def on_device(values, state, first_iteration):
             trainer = build_trainer(values)
             if num_devices > 1:
@@ -529,6 +548,6 @@ def make_train(config: Config) -> Callable[[jax.Array], tuple[TrainState, Iterat
     run = iterations_program(lambda _: trainer, config.train.num_devices, batched=False)
 
     def train(key: jax.Array):
-        return run((), trainer.init(key), config.num_iterations, 0)
+        return run((), trainer.init(key), config.num_iterations)
 
     return train

@@ -15,7 +15,9 @@ latest complete checkpoint as it was.
 
 from __future__ import annotations
 
+import collections
 import dataclasses
+import functools
 import shutil
 import sys
 import time
@@ -28,7 +30,14 @@ import numpy as np
 from jax.experimental import multihost_utils
 from tqdm import tqdm
 
-from uavdef_jax.config import Config, computation_dict, config_to_dict, load_config, save_config
+from uavdef_jax.config import (
+    Config,
+    TrainConfig,
+    computation_dict,
+    config_to_dict,
+    load_config,
+    save_config,
+)
 from uavdef_jax.devices import device_mesh
 from uavdef_jax.env.reward import ENEMY_DESTROYED
 from uavdef_jax.training import checkpoint as ckpt
@@ -46,6 +55,14 @@ WRITE_PROBE = ".write-test"
 # meta JSON (config and checksums) take well under 1 MiB.
 COMPRESSION_SLACK = 1.01
 METADATA_BYTES = 1 << 20
+# Train fields that no compiled program reads (`program_config` sets them to their defaults).
+BOOKKEEPING_FIELDS = ("seed", "num_chunks", "checkpoint_every_chunks", "keep_checkpoints",
+                      "eval_episodes", "greedy_eval_every_chunks")
+DEFAULT_TRAIN = TrainConfig()
+PROGRAM_CACHE_SIZE = 32  # compiled programs kept per process (each of every kind)
+# Traces of this process's programs by kind ("chunk", "init", "greedy_eval"): each
+# program_config and chunk length should add one, however many runs, resumes and seeds.
+TRACE_COUNTS: collections.Counter[str] = collections.Counter()
 
 
 class RunDirError(RuntimeError):
@@ -103,6 +120,13 @@ def format_bytes(num_bytes: float) -> str:
 def checkpoint_bytes(trainer: Trainer) -> tuple[int, int]:
     """Upper bounds in bytes of one checkpoint (the whole `TrainState` with the replay
     buffer, and the policy) and of one best policy of `trainer`'s runs."""
+    return _checkpoint_bytes(program_config(trainer.config))
+
+
+@functools.lru_cache(maxsize=PROGRAM_CACHE_SIZE)
+def _checkpoint_bytes(config: Config) -> tuple[int, int]:
+    trainer = make_trainer(config)
+
     def saved_arrays(key):
         state = trainer.init(key)
         return state.replace(key=jax.random.key_data(state.key)), \
@@ -237,14 +261,34 @@ def _unstack(tree: Any, index: int) -> Any:
     return jax.tree.map(lambda leaf: leaf[index], tree)
 
 
-def initial_state(trainer: Trainer, seed: int) -> TrainState:
-    """`trainer.init` of `seed`, computed on (and sharded over) the run's devices."""
-    key = jax.random.key(seed)
+def program_config(config: Config) -> Config:
+    """`config` with the fields that take no part in the compiled programs (the seed,
+    the chunking and the bookkeeping) at their defaults: the key under which a
+    program is compiled once and reused by every run, resume and seed of the same
+    computation."""
+    unused = {name: getattr(DEFAULT_TRAIN, name) for name in BOOKKEEPING_FIELDS}
+    return dataclasses.replace(config, train=dataclasses.replace(config.train, **unused))
+
+
+@functools.lru_cache(maxsize=PROGRAM_CACHE_SIZE)
+def _compiled_init(config: Config):
+    trainer = make_trainer(config)
+
+    def init(key):
+        TRACE_COUNTS["init"] += 1
+        return trainer.init(key)
+
     if trainer.num_shards == 1:
-        return jax.jit(trainer.init)(key)
-    shardings = state_shardings(jax.eval_shape(trainer.init, key),
+        return jax.jit(init)
+    shardings = state_shardings(jax.eval_shape(trainer.init, jax.random.key(0)),
                                 device_mesh(trainer.num_shards), batched=False)
-    return jax.jit(trainer.init, out_shardings=shardings)(key)
+    return jax.jit(init, out_shardings=shardings)
+
+
+def initial_state(trainer: Trainer, seed: int) -> TrainState:
+    """`trainer.init` of `seed`, computed on (and sharded over) the run's devices
+    (compiled once per `program_config`)."""
+    return _compiled_init(program_config(trainer.config))(jax.random.key(seed))
 
 
 def _stack_members(trainer: Trainer, states: Sequence[TrainState]) -> TrainState:
@@ -301,14 +345,22 @@ def _start_states(trainer: Trainer, members: list[Member], resume: bool,
 
 
 def compile_greedy_eval(trainer: Trainer, batched: bool = False):
-    """`success_rate(actor_params, key)` over the config's greedy episodes.
+    """`success_rate(actor_params, key)` over the config's greedy episodes, jitted
+    once per `program_config` (the parameters and the key are arguments).
 
     Every member uses fixed greedy episodes of its own seed (`greedy_eval_key`);
     `batched` vmaps over members.
     """
-    num_episodes = trainer.config.train.greedy_eval_episodes
+    return _compiled_greedy_eval(program_config(trainer.config), batched)
+
+
+@functools.lru_cache(maxsize=PROGRAM_CACHE_SIZE)
+def _compiled_greedy_eval(config: Config, batched: bool):
+    trainer = make_trainer(config)
+    num_episodes = config.train.greedy_eval_episodes
 
     def success_rate(actor_params, key):
+        TRACE_COUNTS["greedy_eval"] += 1
         outcomes = trainer.greedy_outcomes(actor_params, key, num_episodes)
         return jax.numpy.mean(outcomes == ENEMY_DESTROYED)
 
@@ -321,20 +373,31 @@ def greedy_eval_key(seed: int) -> jax.Array:
 
 
 def chunk_runner(config: Config, swept: tuple[str, ...], batched: bool):
-    """`run(values, state, num_iterations, first_iteration) -> (state, metrics)`, jitted,
-    state donated.
+    """`run(values, state, num_iterations) -> (state, metrics)`, jitted, state donated;
+    one jitted function per (`program_config`, `swept`, `batched`), so that every
+    run, resume and seed of a computation traces each chunk length once.
 
     `values` are the members' values of the `swept` fields (traced; () when only
     seeds differ), from which each member's trainer is built inside the program.
-    With `batched` the state and values carry a leading member axis; the
-    iteration index is shared by all members (unbatched). With
+    With `batched` the state and values carry a leading member axis; the run
+    continues from the members' shared `state.iteration`. With
     `train.num_devices` > 1 the state is in the device layout, sharded.
     """
+    return _compiled_chunk(program_config(config), tuple(swept), batched)
+
+
+@functools.lru_cache(maxsize=PROGRAM_CACHE_SIZE)
+def _compiled_chunk(config: Config, swept: tuple[str, ...], batched: bool):
     def build_trainer(values):
         return make_trainer(with_values(config, swept, values))
 
     run = iterations_program(build_trainer, config.train.num_devices, batched)
-    return jax.jit(run, static_argnums=2, donate_argnums=1)
+
+    def counted_run(values, state, num_iterations):
+        TRACE_COUNTS["chunk"] += 1
+        return run(values, state, num_iterations)
+
+    return jax.jit(counted_run, static_argnums=2, donate_argnums=1)
 
 
 def _member_tree(tree: Any, index: int, batched: bool) -> Any:
@@ -376,6 +439,8 @@ def _log_row(log: MetricsLog, writer: Any, row: dict[str, Any]) -> None:
 
 def _save_checkpoints(trainer: Trainer, members: list[Member], state: TrainState,
                       batched: bool, chunk: int, wall_time: float, best: list[float]) -> None:
+    """Checkpoint `chunk` of every member, then prune each to its `keep_checkpoints`: a
+    kill between two members' saves leaves a chunk that every member still holds."""
     for index, member in enumerate(members):
         member_state = _member_tree(state, index, batched)
         ckpt.save_checkpoint(member.run_dir, chunk, member_state,
@@ -383,7 +448,9 @@ def _save_checkpoints(trainer: Trainer, members: list[Member], state: TrainState
                                  "chunks": chunk, "wall_time_s": wall_time,
                                  "best_greedy_success": best[index],
                                  "config": config_to_dict(member.config),
-                             }, keep=member.config.train.keep_checkpoints)
+                             }, keep=None)
+    for member in members:
+        ckpt.prune_checkpoints(member.run_dir, member.config.train.keep_checkpoints)
 
 
 def run_training(config: Config, run_dir: str | Path, resume: bool = False,
@@ -453,7 +520,7 @@ def run_members(members: Sequence[Member], resume: bool = False, progress: bool 
     try:
         for chunk in range(chunks_done + 1, len(sizes) + 1):
             started = time.perf_counter()
-            state, metrics = run_chunk(values, state, sizes[chunk - 1], np.int32(iterations))
+            state, metrics = run_chunk(values, state, sizes[chunk - 1])
             metrics = jax.device_get(metrics)  # blocks until the chunk is done
             elapsed = time.perf_counter() - started
             due = chunk % config.train.greedy_eval_every_chunks == 0
