@@ -17,7 +17,6 @@ Writes `benchmarks/results/ablations.json` and a section of `BENCHMARKS.md`.
 from __future__ import annotations
 
 import argparse
-import re
 import shlex
 import subprocess
 import sys
@@ -30,7 +29,7 @@ import yaml
 
 from benchmarks.env import machine_info, machine_line, write_report
 from uavdef_jax.config import LearningBudgetWarning, config_to_dict
-from uavdef_jax.experiments.sweep import load_sweep
+from uavdef_jax.experiments.sweep import GROUP_LINE, SUMMARY_LINE, load_sweep
 
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_SWEEP = ROOT / "configs" / "sweeps" / "ablations.yaml"
@@ -40,8 +39,6 @@ MARKERS = ("<!-- ablations-benchmark:start -->", "<!-- ablations-benchmark:end -
 SHORT_BUDGET = ("train.num_envs=1024", "train.total_env_steps=163840",
                 "train.warmup_env_steps=61440", "train.num_chunks=2",
                 "train.checkpoint_every_chunks=2", "train.greedy_eval_episodes=1024")
-GROUP_LINE = re.compile(r"^group (\d+): (\d+) members in one program, (\d+) s$", re.M)
-SUMMARY_LINE = re.compile(r"^summary: \d+ variants evaluated in (\d+) s$", re.M)
 
 
 def parse_args(argv: list[str]) -> argparse.Namespace:

@@ -58,7 +58,7 @@ from jax.sharding import PartitionSpec as P
 from benchmarks.env import _positive_int, _rate, machine_info, machine_line, write_report
 from benchmarks.train import benchmark_overrides
 from uavdef_jax.config import Config, LearningBudgetWarning, load_config
-from uavdef_jax.training.program import TARGET_NOISE_STREAM, Trainer, TrainState, make_trainer
+from uavdef_jax.training.program import Trainer, TrainState, make_trainer, update_keys
 from uavdef_jax.training.runner import chunk_runner, initial_state
 
 DEFAULT_CONFIG = Path(__file__).resolve().parents[1] / "configs" / "default.yaml"
@@ -229,10 +229,10 @@ def xla_flops(function: Callable, *args: Any) -> float:
 def single_update(trainer: Trainer, agent_state, replay_state, key: jax.Array,
                   beta: jax.Array, update_index: int):
     """One gradient update as `Trainer.learn` runs it in its scan, with its index static."""
-    sample = trainer.replay.sample(replay_state, key, beta)
+    keys = update_keys(key)
+    sample = trainer.replay.sample(replay_state, keys.sample, beta)
     agent_state, td, _ = trainer.agent.update(
-        agent_state, sample.experience, sample.weights,
-        jax.random.fold_in(key, TARGET_NOISE_STREAM), update_index)
+        agent_state, sample.experience, sample.weights, keys.target_noise, update_index)
     eps = trainer.config.replay.priority_eps
     return agent_state, trainer.replay.update_priorities(replay_state, sample.indices,
                                                          jnp.abs(td) + eps)

@@ -44,7 +44,7 @@ def test_quick_benchmark_writes_json_and_replaces_its_markdown_section(tmp_path,
         row = rows[impl]
         assert (row["status"], row["num_envs"], row["num_uavs"]) == ("ok", 4, 5)
         assert row["agent_steps_per_s_best"] == pytest.approx(5 * row["env_steps_per_s_best"])
-    assert rows["simple_tag"]["status"] in ("ok", "unavailable")
+    assert rows["simple_tag"]["status"] == "ok"  # jaxmarl comes with the dev extra
     [table_row] = report["table"]
     assert table_row["ours"] > 0 and table_row["ours_over_numpy"] > 0
     assert text.startswith("# Benchmarks\n\nIntro kept.\n")
@@ -178,7 +178,10 @@ TINY = ["agent.actor_hidden=[16]", "agent.critic_hidden=[16]", "replay.batch_siz
         "replay.capacity=1024"]
 
 
-def test_ablations_benchmark_trains_the_sweep_then_each_variant_alone(tmp_path, monkeypatch):
+def test_ablations_benchmark_commands_and_the_times_it_adds_up(tmp_path, monkeypatch):
+    """The commands it would run (the sweep, then each variant alone) and the sums it makes
+    of their reported times, with a fake runner: no training (test_sweep.py checks that
+    `train.py --sweep` prints the lines it reads)."""
     import yaml
 
     from benchmarks import ablations

@@ -11,9 +11,10 @@ import pytest
 import yaml
 
 import train
-from benchmarks.ablations import GROUP_LINE, SUMMARY_LINE
 from uavdef_jax.config import load_config
 from uavdef_jax.experiments.sweep import (
+    GROUP_LINE,
+    SUMMARY_LINE,
     SweepError,
     group_members,
     load_sweep,
@@ -52,7 +53,7 @@ def test_a_two_by_two_sweep_equals_the_four_runs_one_by_one(tmp_path, capsys):
     assert len(members) == 4 and len(group_members(members)) == 1
     assert train.main(["--sweep", str(path), "--run-dir", str(tmp_path / "sweep"),
                        "--no-progress"]) == 0
-    # The lines benchmarks.ablations reads: one group of 4 members, then the summary's time.
+    # The lines that benchmarks.ablations reads: one group of 4 members, the summary's time.
     printed = capsys.readouterr().out
     assert [(g, m) for g, m, _ in GROUP_LINE.findall(printed)] == [("0", "4")]
     assert SUMMARY_LINE.search(printed)
@@ -73,7 +74,9 @@ def test_a_two_by_two_sweep_equals_the_four_runs_one_by_one(tmp_path, capsys):
                                                  "actor_lr=0.001_alpha=0.6"}
     assert table[0]["agent.actor_lr"] in ("0.0001", "0.001")
     summary = json.loads((tmp_path / "sweep" / "summary.json").read_text())
-    assert 0 <= summary["intercept"]["success_rate"] <= 1
+    intercept = summary["intercept"]  # the heuristic on the same 32 episodes as the variants
+    assert intercept["episodes"] == 32 and intercept["success_rate"] > 0.8
+    assert intercept["outcomes"]["enemy_destroyed"] == round(32 * intercept["success_rate"])
     assert (tmp_path / "sweep" / "summary.png").stat().st_size > 0
     assert train_sweep(sweep, tmp_path / "sweep", resume=True, progress=False) == []
     with pytest.raises(RunDirError, match="--resume"):

@@ -17,7 +17,7 @@ from uavdef_jax.agents import (
 )
 from uavdef_jax.config import AgentConfig, config_from_dict
 from uavdef_jax.replay import make_uniform_replay
-from uavdef_jax.training.program import make_train, make_trainer
+from uavdef_jax.training.program import make_train, make_trainer, update_keys
 
 SCALE = (2.0, 1.0)
 
@@ -201,7 +201,8 @@ def test_n_step_transitions_in_the_program_sum_the_rewards_ahead():
     s1, a = jax.jit(single.collect)(fresh, jax.random.key(8), jnp.int32(0))[:2]
     b = jax.jit(single.collect)(s1, jax.random.key(9), jnp.int32(1))[1]
     r1 = np.concatenate([a.reward, b.reward])  # the same episodes, 1-step rewards
-    # The first n - 1 = 2 cycles store 1-step transitions; cycle c >= 2 stores the one of c - 2.
+    # The first n - 1 = 2 cycles store 1-step transitions; cycle c >= 2 stores the one of c - 2,
+    # so the steps of cycles 0 and 1 are stored twice (1-step, then n-step).
     obs1 = np.concatenate([a.obs, b.obs])
     np.testing.assert_array_equal(obs[:2], obs1[:2])
     np.testing.assert_array_equal(discount[:2], np.concatenate([a.discount, b.discount])[:2])
@@ -238,3 +239,19 @@ def test_correlated_exploration_noise_is_carried_and_drives_the_actions():
     expected = add_exploration_noise(noise_key, greedy, white.exploration_sigma(0)[:, None],
                                      white.agent.action_scale)
     np.testing.assert_allclose(transitions.action[0], expected, rtol=1e-6, atol=1e-6)  # white
+
+
+def test_an_updates_replay_sample_and_target_noise_share_no_key():
+    """The update key is split once into named keys: the sampler's own splits of its key
+    never give the target-noise key (with `fold_in(key, 1)` they did: partitionable
+    Threefry's `split(key)[1]` is that key)."""
+    for seed in range(4):
+        key = jax.random.key(seed)
+        keys = update_keys(key)
+        noise = np.asarray(jax.random.key_data(keys.target_noise))
+        derived = [keys.sample, key] + [k for n in (2, 3, 4)
+                                        for k in jax.random.split(keys.sample, n)]
+        assert not any(np.array_equal(noise, np.asarray(jax.random.key_data(k)))
+                       for k in derived)
+        assert not np.array_equal(np.asarray(jax.random.key_data(keys.sample)),
+                                  np.asarray(jax.random.key_data(key)))

@@ -77,6 +77,9 @@ SUMMARY_FIGURE = "summary.png"
 SPEC_KEYS = ("base", "set", "seeds", "eval_episodes", "grid", "random", "variants")
 DISTRIBUTIONS = ("uniform", "log_uniform", "choice")
 SAFE_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9._=+-]*")
+# The lines `train.py --sweep` prints after training (benchmarks.ablations reads them).
+GROUP_LINE = re.compile(r"^group (\d+): (\d+) members in one program, (\d+) s$", re.M)
+SUMMARY_LINE = re.compile(r"^summary: \d+ variants evaluated in (\d+) s$", re.M)
 
 
 class SweepError(ConfigError):
