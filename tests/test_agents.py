@@ -160,7 +160,7 @@ def test_update_critic_loss_matches_hand_computation(paper_agent):
                            agent.act(state.target_actor_params, batch.next_obs))
     target = batch.reward + batch.discount * next_q
     q = agent.q_value(state.critic_params, batch.obs, batch.action)
-    _, td, metrics = agent.update(state, batch, weights)
+    _, td, metrics = jax.jit(agent.update)(state, batch, weights)
     np.testing.assert_allclose(td, target - q, rtol=1e-5, atol=1e-6)
     assert float(metrics.critic_loss) == pytest.approx(float(jnp.mean(weights * (target - q) ** 2)),
                                                        rel=1e-5)
@@ -238,9 +238,9 @@ def test_twin_critics_bootstrap_from_the_smaller_target_q():
     assert both.shape == (2, 32) and not np.allclose(both[0], both[1])
     expected = batch.reward + batch.discount * jnp.minimum(both[0], both[1])
     q = agent.q_value(state.critic_params, batch.obs, batch.action)
-    np.testing.assert_allclose(agent.td_errors(state, batch), expected - q, rtol=1e-5,
+    np.testing.assert_allclose(jax.jit(agent.td_errors)(state, batch), expected - q, rtol=1e-5,
                                atol=1e-6)
-    _, td, metrics = agent.update(state, batch, jnp.ones(32))
+    _, td, metrics = jax.jit(agent.update)(state, batch, jnp.ones(32))
     np.testing.assert_allclose(td, expected - q, rtol=1e-5, atol=1e-6)
     q_both = agent.critic_values(state.critic_params, batch.obs, batch.action)
     both_losses = jnp.mean((expected - q_both) ** 2, axis=-1).sum()
@@ -286,11 +286,11 @@ def test_policy_average_is_a_moving_average_of_the_actor():
     agent, state = _td3_agent(policy_average=0.9)
     assert agent.policy_params(state) is state.averaged_actor_params
     late = state.replace(update_count=jnp.int32(1000))
-    new_state, _, _ = agent.update(late, _batch(jax.random.key(14)), jnp.ones(32))
+    new_state, _, _ = jax.jit(agent.update)(late, _batch(jax.random.key(14)), jnp.ones(32))
     expected = soft_update(state.averaged_actor_params, new_state.actor_params, 0.9)
     jax.tree.map(lambda a, b: np.testing.assert_allclose(a, b, rtol=1e-6, atol=1e-8),
                  new_state.averaged_actor_params, expected)
-    first, _, _ = agent.update(state, _batch(jax.random.key(14)), jnp.ones(32))
+    first, _, _ = jax.jit(agent.update)(state, _batch(jax.random.key(14)), jnp.ones(32))
     expected = soft_update(state.averaged_actor_params, first.actor_params, 0.1)
     jax.tree.map(lambda a, b: np.testing.assert_allclose(a, b, rtol=1e-6, atol=1e-8),
                  first.averaged_actor_params, expected)
@@ -303,11 +303,11 @@ def test_policy_average_is_a_moving_average_of_the_actor():
 def test_policy_delay_and_target_refresh_follow_the_given_update_index():
     agent, state = _td3_agent(policy_delay=2, target_update_period=4)
     batch, weights = _batch(jax.random.key(15)), jnp.ones(32)
-    odd, _, _ = agent.update(state, batch, weights, update_index=jnp.int32(3))
+    odd, _, _ = jax.jit(agent.update)(state, batch, weights, update_index=jnp.int32(3))
     assert jax.tree.all(jax.tree.map(jnp.array_equal, odd.actor_params, state.actor_params))
     assert not jax.tree.all(jax.tree.map(jnp.array_equal, odd.target_critic_params,
                                          state.target_critic_params))
-    even, _, _ = agent.update(state, batch, weights, update_index=jnp.int32(4))
+    even, _, _ = jax.jit(agent.update)(state, batch, weights, update_index=jnp.int32(4))
     assert not jax.tree.all(jax.tree.map(jnp.array_equal, even.actor_params, state.actor_params))
     assert jax.tree.all(jax.tree.map(jnp.array_equal, even.target_critic_params,
                                      state.target_critic_params))

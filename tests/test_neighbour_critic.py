@@ -23,15 +23,15 @@ SLOTS = 3
 def _team(num_uavs, seed):
     """(observations [N, 34], true positions [N, 2]) of a fresh episode."""
     env, params = uavdef_jax.make(num_uavs)
-    obs, state = env.reset(jax.random.key(seed), params)
+    obs, state = jax.jit(env.reset)(jax.random.key(seed), params)
     return obs, state.uav_pos
 
 
 @pytest.mark.parametrize("num_uavs", [2, 5, 7])
 def test_slots_are_found_as_the_env_filled_them(num_uavs):
     obs, positions = _team(num_uavs, seed=num_uavs)
-    expected, valid = nearest_neighbours(positions, SLOTS)
-    indices, present = neighbour_slots(obs, SLOTS)
+    expected, valid = jax.jit(nearest_neighbours, static_argnums=1)(positions, SLOTS)
+    indices, present = jax.jit(neighbour_slots, static_argnums=1)(obs, SLOTS)
     np.testing.assert_array_equal(present, valid)
     np.testing.assert_array_equal(np.where(valid, indices, -1), np.where(valid, expected, -1))
 
@@ -115,9 +115,9 @@ def test_td_target_uses_the_target_actor_at_the_neighbours_next_observations():
                            neighbour_next)
     expected = batch.reward + batch.discount * next_q
     q = agent.q_value(state.critic_params, batch.obs, batch.action, batch.neighbour_action)
-    np.testing.assert_allclose(agent.td_errors(state, batch), expected - q, rtol=1e-5,
+    np.testing.assert_allclose(jax.jit(agent.td_errors)(state, batch), expected - q, rtol=1e-5,
                                atol=1e-6)
-    _, td, _ = agent.update(state, batch, jnp.ones(16))
+    _, td, _ = jax.jit(agent.update)(state, batch, jnp.ones(16))
     np.testing.assert_allclose(td, expected - q, rtol=1e-5, atol=1e-6)
 
 
@@ -144,7 +144,7 @@ def test_trainer_stores_the_neighbour_context_of_every_transition(tmp_path):
                   "target_noise_sigma": 0.2},
         "replay": {"kind": "uniform", "staging": False, "capacity": 2048, "batch_size": 32},
         "train": {"num_envs": 4, "total_env_steps": 4 * 40, "warmup_env_steps": 4 * 5,
-                  "replay_ratio": 1.6},
+                  "replay_ratio": 1.6, "num_chunks": 2, "greedy_eval_episodes": 16},
     })
     result = run_training(config, tmp_path / "run", progress=False)
     state, metrics = result.state, load_metrics(tmp_path / "run" / "metrics.csv")
