@@ -21,9 +21,10 @@ import pytest
 from jax.sharding import PartitionSpec as P
 
 import train
-from uavdef_jax.agents import Transition, make_ddpg
+from uavdef_jax.agents import make_ddpg
 from uavdef_jax.config import AgentConfig, ConfigError, config_from_dict, largest_device_count
 from uavdef_jax.devices import DATA_AXIS, device_mesh
+from uavdef_jax.replay import Transition
 from uavdef_jax.training.metrics import TIMING_COLUMNS
 from uavdef_jax.training.program import make_train
 

@@ -15,7 +15,7 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
-from uavdef_jax.replay.prioritised import (
+from uavdef_jax.replay.ring import (
     PyTree,
     Replay,
     ReplaySample,

@@ -13,8 +13,8 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from uavdef_jax.agents.ddpg import Transition
 from uavdef_jax.env.params import NEIGHBOUR_OBSERVATION_FEATURES, OWN_OBSERVATION_FEATURES
+from uavdef_jax.replay import Transition
 
 OWN_POSITION = slice(2, 4)  # own x, y in the observation (MODEL.md "Observation")
 

@@ -14,7 +14,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from uavdef_jax.agents.ddpg import Transition
+from uavdef_jax.replay import Transition
 
 
 class Step(NamedTuple):

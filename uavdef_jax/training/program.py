@@ -33,7 +33,6 @@ from jax.sharding import PartitionSpec as P
 from uavdef_jax.agents.ddpg import (
     DDPG,
     DDPGState,
-    Transition,
     UpdateMetrics,
     actor_updates,
     ar1_step,
@@ -53,6 +52,7 @@ from uavdef_jax.evaluation.rollouts import play_first_episodes
 from uavdef_jax.replay import (
     Replay,
     ReplayState,
+    Transition,
     make_prioritised_replay,
     make_uniform_replay,
     select_by_priority,
