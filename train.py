@@ -116,8 +116,8 @@ def _run_sweep(args: argparse.Namespace, overrides: list[str]) -> int:
         summarize_sweep,
         train_sweep,
     )
+    from uavdef_jax.rundir import RunDirError
     from uavdef_jax.training.checkpoint import CheckpointError
-    from uavdef_jax.training.runner import RunDirError
 
     try:
         sweep = load_sweep(args.sweep, overrides, seeds=args.seeds)
@@ -148,8 +148,9 @@ def main(argv: list[str] | None = None) -> int:
         print(f"train.py: error: {error}", file=sys.stderr)
         return 2
     from uavdef_jax.config import ConfigError
+    from uavdef_jax.rundir import RunDirError
     from uavdef_jax.training.checkpoint import CheckpointError
-    from uavdef_jax.training.runner import RunDirError, run_training
+    from uavdef_jax.training.runner import run_training
 
     overrides = list(args.overrides)
     for flag, key in (("num_envs", "train.num_envs"), ("total_env_steps", "train.total_env_steps"),
@@ -199,7 +200,8 @@ def main(argv: list[str] | None = None) -> int:
 
 def _disk_use(run_dir: Path) -> str:
     """``N MB on disk, checkpoints M MB``: what a run (or a sweep) dir holds."""
-    from uavdef_jax.training.checkpoint import CHECKPOINT_DIR, disk_bytes
+    from uavdef_jax.rundir import CHECKPOINT_DIR
+    from uavdef_jax.training.checkpoint import disk_bytes
     from uavdef_jax.training.runner import format_bytes
 
     checkpoints = sum(disk_bytes(path) for path in run_dir.rglob(CHECKPOINT_DIR))

@@ -63,3 +63,19 @@ def batched(env_and_params):
     reset = jax.jit(jax.vmap(env.reset, in_axes=(0, None)))
     step = jax.jit(jax.vmap(env.step, in_axes=(0, 0, 0, None)))
     return reset, step
+
+
+@pytest.fixture
+def rollout_traces(monkeypatch):
+    """A list that grows by one each time the evaluation rollout (`run_episodes`) is traced."""
+    from uavdef_jax.evaluation import rollouts
+
+    traces = []
+    traced = rollouts.play_first_episodes
+
+    def counting(*args, **kwargs):
+        traces.append(1)
+        return traced(*args, **kwargs)
+
+    monkeypatch.setattr(rollouts, "play_first_episodes", counting)
+    return traces

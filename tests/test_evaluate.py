@@ -8,12 +8,18 @@ import math
 import shutil
 from pathlib import Path
 
+import jax
 import numpy as np
 import pytest
 from matplotlib.figure import Figure
 
+import uavdef_jax
 from uavdef_jax import evaluate
+from uavdef_jax.agents import make_ddpg
 from uavdef_jax.config import load_config, save_config
+from uavdef_jax.evaluation import run as evaluation
+from uavdef_jax.evaluation import run_episodes
+from uavdef_jax.evaluation.policies import GreedyPolicy
 from uavdef_jax.training.checkpoint import CheckpointError
 from uavdef_jax.training.runner import run_training
 from uavdef_jax.viz import curves
@@ -36,7 +42,7 @@ def run_dir(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def result(run_dir):
-    return evaluate.evaluate_run(run_dir, episodes=EPISODES, seed=3)
+    return evaluation.evaluate_run(run_dir, episodes=EPISODES, seed=3)
 
 
 def copy_run(run_dir: Path, tmp_path: Path, with_eval: bool = False) -> Path:
@@ -73,7 +79,7 @@ def test_eval_json_holds_learned_and_baselines_on_the_same_episodes(result, run_
         check_summary(summary, EPISODES)
         # The same reset keys: every policy meets the same guidance law in each episode.
         assert {law: s["episodes"] for law, s in summary["per_guidance"].items()} == laws
-        assert written["comparison"][name] in evaluate.VERDICTS
+        assert written["comparison"][name] in evaluation.VERDICTS
     assert written["baselines"]["intercept"]["success_rate"] > 0.8
     assert written["notes"] == []
 
@@ -172,11 +178,11 @@ def test_cli_rejects_bad_arguments(tmp_path, capsys, argv, flag):
 
 def test_library_rejects_bad_values(run_dir):
     with pytest.raises(ValueError, match="episodes=0"):
-        evaluate.evaluate_run(run_dir, episodes=0)
+        evaluation.evaluate_run(run_dir, episodes=0)
     with pytest.raises(ValueError, match="unknown policy 'nope'"):
-        evaluate.evaluate_run(run_dir, baselines=["nope"])
+        evaluation.evaluate_run(run_dir, baselines=["nope"])
     with pytest.raises(CheckpointError, match="does not exist"):
-        evaluate.evaluate_run(run_dir, checkpoint=run_dir / "checkpoints" / "7")
+        evaluation.evaluate_run(run_dir, checkpoint=run_dir / "checkpoints" / "7")
 
 
 def test_comparison_verdicts_and_wording():
@@ -185,17 +191,17 @@ def test_comparison_verdicts_and_wording():
 
     learned, weak, strong = summary(0.9, 0.85, 0.94), summary(0.5, 0.4, 0.6), summary(
         0.99, 0.96, 1.0)
-    assert evaluate.compare(learned, weak) == "better"
-    assert evaluate.compare(learned, strong) == "worse"
-    assert evaluate.compare(learned, summary(0.92, 0.9, 0.95)) == "overlapping"
+    assert evaluation.compare(learned, weak) == "better"
+    assert evaluation.compare(learned, strong) == "worse"
+    assert evaluation.compare(learned, summary(0.92, 0.9, 0.95)) == "overlapping"
     result = {"learned": learned, "episodes": 100,
               "baselines": {"random": weak, "intercept": strong},
               "comparison": {"random": "better", "intercept": "worse"}}
-    head, verdicts = evaluate.format_comparison(result).splitlines()
+    head, verdicts = evaluation.format_comparison(result).splitlines()
     assert head == "learned 90.0% [85.0, 94.0] vs intercept 99.0%, random 50.0%"
     assert verdicts.startswith("the learned policy is worse than intercept; beats random (")
     result["comparison"]["random"] = "worse"
-    verdicts = evaluate.format_comparison(result).splitlines()[1]
+    verdicts = evaluation.format_comparison(result).splitlines()[1]
     assert verdicts.startswith("the learned policy is worse than intercept and random (")
 
 
@@ -269,3 +275,20 @@ def test_cli_writes_to_out_and_leaves_the_run_dir_alone(run_dir, tmp_path, capsy
     for name in ("trajectory_5uav.png", "training_curves.png", "parameter_stats.png"):
         assert (out / "figures" / name).read_bytes()[:4] == b"\x89PNG"
     assert not (run / "eval.json").exists() and not (run / "figures").exists()
+
+
+def test_two_checkpoints_of_one_network_share_one_compiled_rollout(rollout_traces):
+    env, params = uavdef_jax.make()
+    config = load_config(PAPER)
+    policies = []
+    for _ in range(2):  # two loads build two agents
+        agent = make_ddpg(config.agent, (params.accel_tangential_max, params.accel_normal_max),
+                          num_neighbours=params.num_neighbours)
+        policies.append(GreedyPolicy(agent.actor))
+    fresh = agent.init(jax.random.key(1), params.observation_dim).actor_params
+    saturated = jax.tree.map(lambda leaf: 100 * leaf, fresh)  # acts at the bounds
+    outcomes = [run_episodes(env, policy, params, jax.random.key(0), 9, policy_params=p)
+                for policy, p in zip(policies, (fresh, saturated), strict=True)]
+    assert len(rollout_traces) == 1
+    assert hash(policies[0]) == hash(policies[1]) and policies[0] == policies[1]
+    assert outcomes[1].at_bound.mean() > outcomes[0].at_bound.mean() + 0.5

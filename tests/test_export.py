@@ -14,6 +14,9 @@ import pytest
 import uavdef_jax
 from uavdef_jax import evaluate, export
 from uavdef_jax.config import load_config
+from uavdef_jax.evaluation import export as policy_export
+from uavdef_jax.evaluation.policies import load_policy, load_run_policy
+from uavdef_jax.evaluation.run import evaluate_run
 from uavdef_jax.training.checkpoint import read_meta, tree_checksums
 from uavdef_jax.training.runner import run_training
 from uavdef_jax.viz.curves import load_metrics
@@ -36,7 +39,7 @@ def run_dir(tmp_path_factory):
 @pytest.fixture(scope="module")
 def policy_dir(run_dir, tmp_path_factory):
     """The run's best policy, exported."""
-    return export.export_policy(run_dir, tmp_path_factory.mktemp("exported") / "tiny-5uav")
+    return policy_export.export_policy(run_dir, tmp_path_factory.mktemp("exported") / "tiny-5uav")
 
 
 def tree_digest(path: Path) -> dict[str, str]:
@@ -52,7 +55,7 @@ def test_the_policy_dir_is_small_and_self_contained(run_dir, policy_dir):
         assert (policy_dir / name).read_bytes() == (run_dir / name).read_bytes()
     assert 0 < sum(f.stat().st_size for f in policy_dir.rglob("*") if f.is_file()) < MAX_BYTES
     assert not list(policy_dir.parent.glob(".*"))  # no temporary dir left behind
-    best = evaluate.load_run_policy(run_dir, "best")
+    best = load_run_policy(run_dir, "best")
     meta = read_meta(policy_dir / "policy")
     assert meta == {
         "source_run_dir": str(run_dir), "source_checkpoint": str(best.checkpoint),
@@ -62,8 +65,8 @@ def test_the_policy_dir_is_small_and_self_contained(run_dir, policy_dir):
 
 
 def test_the_exported_policy_acts_as_the_runs_best_policy(run_dir, policy_dir):
-    best = evaluate.load_run_policy(run_dir, "best")
-    loaded = evaluate.load_policy(policy_dir)
+    best = load_run_policy(run_dir, "best")
+    loaded = load_policy(policy_dir)
     assert loaded.config == best.config and loaded.source == policy_dir
     for a, b in zip(jax.tree.leaves(best.actor_params), jax.tree.leaves(loaded.actor_params),
                     strict=True):
@@ -77,12 +80,12 @@ def test_the_exported_policy_acts_as_the_runs_best_policy(run_dir, policy_dir):
 
 
 def test_a_given_checkpoint_records_the_greedy_success_logged_at_its_chunk(run_dir, tmp_path):
-    out = export.export_policy(run_dir, tmp_path / "chunk1", run_dir / "checkpoints" / "1")
+    out = policy_export.export_policy(run_dir, tmp_path / "chunk1", run_dir / "checkpoints" / "1")
     meta = read_meta(out / "policy")
     assert meta["chunks"] == 1
     assert meta["greedy_success_rate"] == load_metrics(run_dir / "metrics.csv")[
         "greedy_success_rate"][0]
-    latest = export.export_policy(run_dir, tmp_path / "latest", checkpoint=None)
+    latest = policy_export.export_policy(run_dir, tmp_path / "latest", checkpoint=None)
     assert read_meta(latest / "policy")["source_checkpoint"] == str(run_dir / "checkpoints" / "2")
 
 
@@ -105,7 +108,7 @@ def test_evaluate_a_policy_dir_without_the_run_writes_to_out(policy_dir, tmp_pat
 
 def test_evaluate_a_policy_dir_writes_to_runs_eval_by_default(policy_dir, tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
-    result = evaluate.evaluate_run(None, checkpoint=policy_dir, episodes=4, figures=False,
+    result = evaluate_run(None, checkpoint=policy_dir, episodes=4, figures=False,
                                    baselines=[])
     out = Path("runs") / "eval" / policy_dir.name
     assert result["out_dir"] == str(out)
@@ -133,9 +136,9 @@ def test_a_failed_export_leaves_nothing_behind(run_dir, tmp_path, monkeypatch):
     def fail(*args):
         raise OSError("disk full")
 
-    monkeypatch.setattr(export, "save_policy", fail)
+    monkeypatch.setattr(policy_export, "save_policy", fail)
     with pytest.raises(OSError, match="disk full"):
-        export.export_policy(run_dir, tmp_path / "new")
+        policy_export.export_policy(run_dir, tmp_path / "new")
     assert list(tmp_path.iterdir()) == []
 
 

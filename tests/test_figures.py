@@ -15,9 +15,9 @@ from PIL import Image
 import uavdef_jax
 from uavdef_jax.baselines import get_policy
 from uavdef_jax.config import load_config
-from uavdef_jax.evaluation import Trajectory
+from uavdef_jax.evaluation import Trajectory, paper_figures
+from uavdef_jax.evaluation.export import export_policy
 from uavdef_jax.experiments import figures
-from uavdef_jax.export import export_policy
 from uavdef_jax.training.runner import run_training
 from uavdef_jax.viz.animation import animate_trajectory, frame_indices, shots_between
 from uavdef_jax.viz.results import plot_swarm_size, seed_band, time_to_threshold
@@ -132,10 +132,10 @@ def test_find_episode_fixes_the_guidance_law_and_prefers_a_win():
     env, params = uavdef_jax.make()
     policy = get_policy("intercept")
     for code, law in enumerate(("pure_pursuit", "collision_course")):
-        found = figures.find_episode(env, policy, params, jax.random.key(0), law, num_keys=3)
+        found = paper_figures.find_episode(env, policy, params, jax.random.key(0), law, num_keys=3)
         assert found.guidance == code and found.outcome == 1  # intercept wins most episodes
     with pytest.raises(ValueError, match="guidance"):
-        figures.find_episode(env, policy, params, jax.random.key(0), "zigzag")
+        paper_figures.find_episode(env, policy, params, jax.random.key(0), "zigzag")
 
 
 def metrics(greedy, episodes, updates, wall):
@@ -231,7 +231,7 @@ def test_bad_sweep_eval_or_policy_fail_clearly(tmp_path, sweep, capsys):
 
 def test_an_exported_policy_without_sweep_eval_skips_only_the_swarm_figure(tmp_path, sweep,
                                                                           capsys, monkeypatch):
-    monkeypatch.setattr(figures, "TRAJECTORY_SIZES", (5,))  # spare the 30-UAV compile
+    monkeypatch.setattr(paper_figures, "TRAJECTORY_SIZES", (5,))  # spare the 30-UAV compile
     policy = export_policy(sweep / "seed_1", tmp_path / "policy")
     code, err = run_cli(sweep, policy, tmp_path / "out", capsys,
                         sweep_eval=tmp_path / "absent.json")

@@ -11,7 +11,7 @@ import uavdef_jax
 from uavdef_jax.agents import make_ddpg
 from uavdef_jax.config import AgentConfig, config_from_dict
 from uavdef_jax.env.sensing import nearest_neighbours
-from uavdef_jax.evaluate import evaluate_run
+from uavdef_jax.evaluation.run import evaluate_run
 from uavdef_jax.replay import Transition
 from uavdef_jax.training.neighbours import neighbour_slots, with_neighbour_context
 from uavdef_jax.training.runner import run_training

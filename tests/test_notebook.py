@@ -9,7 +9,7 @@ import pytest
 from nbclient import NotebookClient
 
 from uavdef_jax.config import load_config
-from uavdef_jax.export import export_policy
+from uavdef_jax.evaluation.export import export_policy
 from uavdef_jax.training.runner import run_training
 
 ROOT = Path(__file__).resolve().parents[1]

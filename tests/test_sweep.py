@@ -19,7 +19,8 @@ from uavdef_jax.experiments.sweep import (
     load_sweep,
     train_sweep,
 )
-from uavdef_jax.training.runner import RunDirError, run_training
+from uavdef_jax.rundir import RunDirError
+from uavdef_jax.training.runner import run_training
 
 BASE = {
     "agent": {"actor_hidden": [16], "critic_hidden": [16], "n_step": 2},

@@ -3,14 +3,16 @@
 from __future__ import annotations
 
 import json
+import shutil
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from uavdef_jax.config import load_config
-from uavdef_jax.evaluate import evaluate_run
+from uavdef_jax.evaluation.run import evaluate_run
 from uavdef_jax.evaluation.stats import seed_spread, student_t_975
+from uavdef_jax.evaluation.sweep_eval import evaluate_sweep
 from uavdef_jax.experiments import sweep_eval
 from uavdef_jax.experiments.sweep import load_sweep
 from uavdef_jax.training.runner import run_training
@@ -73,9 +75,15 @@ def test_each_seed_scores_as_the_single_run_evaluator_and_the_sweep_aggregates(s
     assert single["baselines"]["pursuit"] == result["baselines"]["7"]["pursuit"]
 
 
+def test_the_seeds_of_a_run_share_one_compiled_rollout(sweep, tmp_path, rollout_traces):
+    run_dir = shutil.copytree(sweep, tmp_path / "run")  # sweep_eval.json stays out of `sweep`
+    result = evaluate_sweep(run_dir, [6], episodes=11, baselines=[])
+    assert result["seeds"] == [0, 3] and len(rollout_traces) == 1
+
+
 def test_sweep_eval_bad_input_names_the_problem(tmp_path, sweep, capsys):
     assert sweep_eval.main(["--run-dir", str(tmp_path)]) == 2
-    assert "no seed_<s> runs" in capsys.readouterr().err
+    assert "no seed_<seed> run dirs" in capsys.readouterr().err
     assert sweep_eval.main(["--run-dir", str(tmp_path / "missing")]) == 2
     assert "does not exist" in capsys.readouterr().err
     with pytest.raises(SystemExit) as exit_info:

@@ -570,6 +570,19 @@ def computation_dict(config: Config | Mapping[str, Any]) -> dict[str, Any]:
     return out
 
 
+def config_differences(saved: dict, expected: dict) -> list[str]:
+    """``section.key: a (saved) vs b (given)`` for each key two config dicts disagree on."""
+    keys = []
+    for section in sorted(set(saved) | set(expected)):
+        a, b = saved.get(section, {}), expected.get(section, {})
+        if not isinstance(a, dict) or not isinstance(b, dict):
+            keys.append(section)
+            continue
+        keys += [f"{section}.{k}: {a.get(k)!r} (saved) vs {b.get(k)!r} (given)"
+                 for k in sorted(set(a) | set(b)) if a.get(k) != b.get(k)]
+    return keys
+
+
 def apply_overrides(raw: Mapping[str, Any], overrides: Sequence[str]) -> dict[str, Any]:
     """`raw` with ``section.key=value`` overrides applied (value parsed as YAML)."""
     result = {name: dict(raw.get(name) or {}) for name in raw}

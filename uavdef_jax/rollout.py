@@ -8,18 +8,15 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-import time
 
-import jax
-
-from uavdef_jax.baselines import POLICIES, get_policy, require_paper_observation
+from uavdef_jax.baselines import POLICIES
 from uavdef_jax.env.environment import make
-from uavdef_jax.evaluation import record_episode, run_episodes, summarize_outcomes
 from uavdef_jax.evaluation.report import format_summary, positive_int, write_json
-from uavdef_jax.viz import plot_trajectory
+from uavdef_jax.evaluation.run import evaluate_baseline, plot_baseline_episode
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    """The command line; argparse exits with code 2 on a malformed one."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--policy", default="pursuit", choices=sorted(POLICIES))
     parser.add_argument("--num-uavs", type=positive_int, default=5)
@@ -49,25 +46,19 @@ def parse_overrides(pairs: list[str]) -> dict:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Run the CLI: 0 on success, 2 (with the reason on stderr) on invalid env params."""
     args = parse_args(argv)
     try:
-        env, params = make(args.num_uavs, **parse_overrides(args.overrides))
-        require_paper_observation(params)
+        _, params = make(args.num_uavs, **parse_overrides(args.overrides))
+        summary = evaluate_baseline(args.policy, params, args.episodes, args.seed)
     except ValueError as error:
         print(f"error: {error}", file=sys.stderr)
         return 2
-    policy = get_policy(args.policy)
-    key_eval, key_plot = jax.random.split(jax.random.key(args.seed))
-    start = time.perf_counter()
-    summary = summarize_outcomes(run_episodes(env, policy, params, key_eval, args.episodes))
-    summary.update(policy=args.policy, num_uavs=args.num_uavs, seed=args.seed,
-                   seconds_including_compile=time.perf_counter() - start)
     print(format_summary(args.policy, summary))
     if args.json:
         write_json(args.json, summary)
     if args.plot:
-        trajectory = record_episode(env, policy, params, key_plot)
-        path = plot_trajectory(trajectory, args.plot, title=f"{args.policy}: ")
+        path = plot_baseline_episode(args.policy, params, args.plot, args.seed)
         print(f"trajectory figure: {path}")
     return 0
 

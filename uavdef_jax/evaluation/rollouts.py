@@ -1,9 +1,18 @@
-"""Run a policy on a batch of episodes inside one compiled loop."""
+"""Run a policy on a batch of episodes inside one compiled loop.
+
+A policy is either a baseline, `policy(key, obs [N, D], env_params) -> action [N, 2]`
+(`uavdef_jax.baselines.Policy`), or a parametric policy, `policy(key, obs, env_params,
+policy_params)`, whose parameters (e.g. an actor's weights) are passed to the rollout
+as `policy_params`. The policy object is a static jit argument (hashable, compared by
+value) and its parameters are traced, so one compiled rollout serves every
+checkpoint and seed of the same network at the same swarm size.
+"""
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from functools import partial
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -18,6 +27,8 @@ from uavdef_jax.env.environment import UAVDefenseEnv
 from uavdef_jax.env.params import EnvParams
 
 AT_BOUND = 0.99  # an action component this close to its bound counts as at the bound
+
+ParametricPolicy = Callable[[jax.Array, jax.Array, EnvParams, Any], jax.Array]
 
 
 class EpisodeOutcomes(NamedTuple):
@@ -92,35 +103,53 @@ def play_first_episodes(env: UAVDefenseEnv, act, params: EnvParams, key: jax.Arr
     return jax.lax.while_loop(not_all_done, body, init)[4:]
 
 
+def bind_parameters(policy: Policy | ParametricPolicy, policy_params: Any) -> Policy:
+    """`policy` as a baseline-shaped `policy(key, obs, env_params)`: itself when
+    `policy_params` is None, else with `policy_params` passed on every call."""
+    if policy_params is None:
+        return policy
+
+    def bound(key: jax.Array, obs: jax.Array, env_params: EnvParams) -> jax.Array:
+        return policy(key, obs, env_params, policy_params)
+
+    return bound
+
+
 @partial(jax.jit, static_argnames=("env", "policy", "num_episodes", "mesh"))
-def _first_episodes(env, policy, params, key, num_episodes, mesh):
+def _first_episodes(env, policy, params, key, num_episodes, mesh, policy_params):
+    bound = bind_parameters(policy, policy_params)
+
     def act(act_key, obs):
-        return jax.vmap(policy, (0, 0, None))(jax.random.split(act_key, num_episodes), obs, params)
+        return jax.vmap(bound, (0, 0, None))(jax.random.split(act_key, num_episodes), obs, params)
 
     return play_first_episodes(env, act, params, key, num_episodes, mesh)
 
 
 def run_episodes(
-    env: UAVDefenseEnv, policy: Policy, params: EnvParams, key: jax.Array, num_episodes: int,
-    num_devices: int = 1,
+    env: UAVDefenseEnv, policy: Policy | ParametricPolicy, params: EnvParams, key: jax.Array,
+    num_episodes: int, num_devices: int = 1, policy_params: Any = None,
 ) -> EpisodeOutcomes:
     """Play `num_episodes` independent episodes (one per env slot) to their end.
 
-    Compiles once per (env, policy, num_episodes, static params, num_devices); the
-    loop stops as soon as every episode has ended. `num_devices` > 1 splits the
-    episodes over the first devices of `jax.devices()` (the same outcomes).
+    `policy_params` are the parameters of a parametric policy (None for a
+    baseline). Compiles once per (env, policy, num_episodes, static params,
+    num_devices, shapes of `policy_params`); the loop stops as soon as every
+    episode has ended. `num_devices` > 1 splits the episodes over the first
+    devices of `jax.devices()` (the same outcomes).
     """
     if num_episodes < 1:
         raise ValueError(f"num_episodes={num_episodes} must be >= 1")
     mesh = device_mesh(num_devices) if num_devices > 1 else None
     outcome, guidance, length, crashes, at_bound = (
-        np.asarray(a) for a in _first_episodes(env, policy, params, key, num_episodes, mesh))
+        np.asarray(a) for a in _first_episodes(env, policy, params, key, num_episodes, mesh,
+                                           policy_params))
     return EpisodeOutcomes(outcome, guidance, length, crashes,
                            at_bound=at_bound / (length[:, None] * params.num_uavs))
 
 
 @partial(jax.jit, static_argnames=("env", "policy", "num_steps"))
-def _scan_episode(env, policy, params, key, num_steps):
+def _scan_episode(env, policy, params, key, num_steps, policy_params):
+    policy = bind_parameters(policy, policy_params)
     reset_key, key = jax.random.split(key)
     obs, state = env.reset(reset_key, params)
 
@@ -141,11 +170,15 @@ def _scan_episode(env, policy, params, key, num_steps):
 
 
 def record_episode(
-    env: UAVDefenseEnv, policy: Policy, params: EnvParams, key: jax.Array
+    env: UAVDefenseEnv, policy: Policy | ParametricPolicy, params: EnvParams, key: jax.Array,
+    policy_params: Any = None,
 ) -> Trajectory:
-    """Record one episode frame by frame (no auto-reset), for plots and animations."""
+    """Record one episode frame by frame (no auto-reset), for plots and animations.
+
+    `policy_params` as in `run_episodes`: one compile serves every parameter set.
+    """
     start, (uav, enemy, target, fired, done, outcome) = _scan_episode(
-        env, policy, params, key, int(params.max_steps)
+        env, policy, params, key, int(params.max_steps), policy_params
     )
     length = int(np.argmax(np.asarray(done))) + 1
     return Trajectory(

@@ -54,19 +54,17 @@ from uavdef_jax.config import (
     config_to_dict,
 )
 from uavdef_jax.evaluation.report import write_json
-from uavdef_jax.experiments.sweep_eval import evaluate_sweep
+from uavdef_jax.evaluation.sweep_eval import evaluate_sweep
+from uavdef_jax.rundir import CONFIG_FILE, RunDirError, seed_run_dir
 from uavdef_jax.training.checkpoint import latest_checkpoint, read_meta
 from uavdef_jax.training.program import make_trainer
 from uavdef_jax.training.runner import (
-    CONFIG_FILE,
     Member,
-    RunDirError,
     check_disk,
     checkpoint_bytes,
     chunk_sizes,
     disk_plan,
     run_members,
-    seed_run_dir,
 )
 from uavdef_jax.training.traced import static_key
 

@@ -26,10 +26,9 @@ import jax.numpy as jnp
 import numpy as np
 import orbax.checkpoint as ocp
 
-from uavdef_jax.config import Config, computation_dict
+from uavdef_jax.config import Config, computation_dict, config_differences
+from uavdef_jax.rundir import BEST_POLICY_DIR, CHECKPOINT_DIR
 
-CHECKPOINT_DIR = "checkpoints"
-BEST_POLICY_DIR = "best_policy"
 BEST = "best"  # `--checkpoint best`: the policy with the highest greedy success so far
 TEMPORARY_SUFFIX = ".orbax-checkpoint-tmp"  # how orbax names a checkpoint being written
 ERROR_CHARS = 400  # orbax and TensorStore errors run to pages; the user sees their start
@@ -297,19 +296,6 @@ def check_compatible(path: Path, config: Config) -> dict[str, Any]:
         raise CheckpointError(f"checkpoint {str(path)!r} comes from an incompatible config; "
                               f"differing keys: {differences}")
     return meta
-
-
-def config_differences(saved: dict, expected: dict) -> list[str]:
-    """``section.key: a (saved) vs b (given)`` for each key two config dicts disagree on."""
-    keys = []
-    for section in sorted(set(saved) | set(expected)):
-        a, b = saved.get(section, {}), expected.get(section, {})
-        if not isinstance(a, dict) or not isinstance(b, dict):
-            keys.append(section)
-            continue
-        keys += [f"{section}.{k}: {a.get(k)!r} (saved) vs {b.get(k)!r} (given)"
-                 for k in sorted(set(a) | set(b)) if a.get(k) != b.get(k)]
-    return keys
 
 
 def _restore(path: Path, item: str, abstract: Any) -> Any:

@@ -28,33 +28,30 @@ import numpy as np
 from jax.experimental import multihost_utils
 from tqdm import tqdm
 
-from uavdef_jax.config import Config, computation_dict, config_to_dict, load_config, save_config
+from uavdef_jax.config import Config, config_to_dict, save_config
 from uavdef_jax.devices import device_mesh
 from uavdef_jax.env.reward import ENEMY_DESTROYED
+from uavdef_jax.rundir import (
+    CONFIG_FILE,
+    METRICS_FILE,
+    RunDirError,
+    RunWriteError,
+    check_writable,
+    prepare_run_dir,
+    seed_run_dir,
+)
 from uavdef_jax.training import checkpoint as ckpt
 from uavdef_jax.training.metrics import MetricsLog, chunk_row, parameter_stats
 from uavdef_jax.training.program import Trainer, TrainState, iterations_program, make_trainer
 from uavdef_jax.training.sharding import state_shardings
 from uavdef_jax.training.traced import stacked_values, static_key, swept_fields, with_values
 
-CONFIG_FILE = "config.yaml"
-METRICS_FILE = "metrics.csv"
 GREEDY_EVAL_STREAM = 0x5EED  # folded into the run's seed: greedy episodes differ from training
-WRITE_PROBE = ".write-test"
 # Bounds of a checkpoint's size from its arrays' raw bytes: orbax's compression
 # grows incompressible data by far less than 1%, and its metadata files and the
 # meta JSON (config and checksums) take well under 1 MiB.
 COMPRESSION_SLACK = 1.01
 METADATA_BYTES = 1 << 20
-
-
-class RunDirError(RuntimeError):
-    """The run dir cannot be used as asked (would overwrite a run, nothing to resume, not
-    writable, or its disk cannot hold the checkpoints)."""
-
-
-class RunWriteError(RunDirError):
-    """A file of the run could not be written (a full disk, a dir without write access)."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -73,23 +70,6 @@ def chunk_sizes(config: Config) -> list[int]:
     size = -(-config.num_iterations // config.train.num_chunks)
     full, rest = divmod(config.num_iterations, size)
     return [size] * full + ([rest] if rest else [])
-
-
-def _prepare_run_dir(run_dir: Path, config: Config, resume: bool) -> None:
-    config_path = run_dir / CONFIG_FILE
-    if resume:
-        if not config_path.exists():
-            raise RunDirError(f"--resume: {str(run_dir)!r} holds no run ({CONFIG_FILE} missing)")
-        saved, wanted = computation_dict(load_config(config_path)), computation_dict(config)
-        if saved != wanted:
-            raise RunDirError(f"--resume: the config differs from the one saved in "
-                              f"{str(config_path)!r} ({ckpt.config_differences(saved, wanted)}); "
-                              f"resume with the same config")
-        return
-    if config_path.exists() or (run_dir / METRICS_FILE).exists() or (
-            run_dir / ckpt.CHECKPOINT_DIR).exists():
-        raise RunDirError(f"{str(run_dir)!r} already holds a run; pass --resume to continue "
-                          f"it or choose another --run-dir (nothing was overwritten)")
 
 
 def format_bytes(num_bytes: float) -> str:
@@ -171,18 +151,6 @@ def check_disk(plan: DiskPlan) -> None:
             f"replay.capacity, or choose another --run-dir (nothing was written)")
 
 
-def _check_writable(directory: Path) -> None:
-    """Raise `RunWriteError` unless files can be made in `directory` (made if missing)."""
-    try:
-        directory.mkdir(parents=True, exist_ok=True)
-        probe = directory / WRITE_PROBE
-        probe.write_bytes(b"")
-        probe.unlink()
-    except OSError as error:
-        raise RunWriteError(f"cannot write to run dir {str(directory)!r}: "
-                            f"{error.strerror or error} (nothing was written)") from None
-
-
 def _write_config(member: Member) -> None:
     try:
         save_config(member.config, member.run_dir / CONFIG_FILE)
@@ -205,11 +173,6 @@ class Member:
 
     config: Config
     run_dir: Path
-
-
-def seed_run_dir(run_dir: Path, seed: int) -> Path:
-    """Where seed `seed` of a multi-seed run writes: `<run_dir>/seed_<seed>`."""
-    return run_dir / f"seed_{seed}"
 
 
 def _members(config: Config, run_dir: Path, seeds: Sequence[int] | None) -> list[Member]:
@@ -420,7 +383,7 @@ def run_members(members: Sequence[Member], resume: bool = False, progress: bool 
     if not batched:
         values = tuple(v[0] for v in values)
     for member in members:
-        _prepare_run_dir(member.run_dir, member.config, resume)
+        prepare_run_dir(member.run_dir, member.config, resume)
     trainer = make_trainer(config)
     plan = disk_plan(members, [checkpoint_bytes(trainer)] * len(members))
     check_disk(plan)
@@ -429,7 +392,7 @@ def run_members(members: Sequence[Member], resume: bool = False, progress: bool 
     _barrier("run dirs checked")
     if is_writer():
         for member in members:
-            _check_writable(member.run_dir)
+            check_writable(member.run_dir)
             _write_config(member)  # on resume: the storage fields may have changed
     logs = [MetricsLog(member.run_dir / METRICS_FILE) for member in members]
     states, chunks_done, wall_time, best = _start_states(trainer, members, resume, logs)
