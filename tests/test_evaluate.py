@@ -17,8 +17,8 @@ import uavdef_jax
 from uavdef_jax import evaluate
 from uavdef_jax.agents import make_ddpg
 from uavdef_jax.config import load_config, save_config
+from uavdef_jax.evaluation import evaluation_keys, run_episodes
 from uavdef_jax.evaluation import run as evaluation
-from uavdef_jax.evaluation import run_episodes
 from uavdef_jax.evaluation.policies import GreedyPolicy
 from uavdef_jax.training.checkpoint import CheckpointError
 from uavdef_jax.training.runner import run_training
@@ -275,6 +275,18 @@ def test_cli_writes_to_out_and_leaves_the_run_dir_alone(run_dir, tmp_path, capsy
     for name in ("trajectory_5uav.png", "training_curves.png", "parameter_stats.png"):
         assert (out / "figures" / name).read_bytes()[:4] == b"\x89PNG"
     assert not (run / "eval.json").exists() and not (run / "figures").exists()
+
+
+@pytest.mark.parametrize("seed", [0, 1, 7])
+def test_evaluation_keys_differ_from_every_key_training_draws_at_init(seed):
+    def data(keys):
+        return {tuple(np.asarray(jax.random.key_data(key)).tolist()) for key in keys}
+
+    init_keys = list(jax.random.split(jax.random.key(seed), 3))  # `Trainer.init`'s split
+    training = [jax.random.key(seed), *init_keys,
+                *(key for init_key in init_keys for key in jax.random.split(init_key))]
+    assert not data(evaluation_keys(seed)) & data(training)
+    assert len(data(evaluation_keys(seed))) == 2
 
 
 def test_two_checkpoints_of_one_network_share_one_compiled_rollout(rollout_traces):
