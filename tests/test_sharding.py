@@ -20,7 +20,7 @@ import numpy as np
 import pytest
 from jax.sharding import PartitionSpec as P
 
-import train
+from uavdef_jax import train
 from uavdef_jax.agents import make_ddpg
 from uavdef_jax.config import AgentConfig, ConfigError, config_from_dict, largest_device_count
 from uavdef_jax.devices import DATA_AXIS, device_mesh
