@@ -10,7 +10,6 @@ import numpy as np
 import pytest
 
 from uavdef_jax.agents import (
-    Transition,
     add_exploration_noise,
     average_decay,
     bin_centres,
@@ -27,6 +26,7 @@ from uavdef_jax.agents import (
     weighted_squared_td,
 )
 from uavdef_jax.config import AgentConfig
+from uavdef_jax.replay import Transition
 
 SCALE = (2.0, 1.0)
 

@@ -73,7 +73,7 @@ def test_each_seed_scores_as_the_single_run_evaluator_and_the_sweep_aggregates(s
 def test_the_seeds_of_a_run_share_one_compiled_rollout(sweep, tmp_path, rollout_traces):
     run_dir = shutil.copytree(sweep, tmp_path / "run")  # sweep_eval.json stays out of `sweep`
     result = evaluate_sweep(run_dir, [6], episodes=11, baselines=[])
-    assert result["seeds"] == [0, 3] and len(rollout_traces) == 1
+    assert result["seeds"] == [0, 1] and len(rollout_traces) == 1
 
 
 def test_sweep_eval_bad_input_names_the_problem(tmp_path, sweep, capsys):

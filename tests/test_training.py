@@ -10,13 +10,12 @@ import pytest
 
 from uavdef_jax.agents import (
     DDPG,
-    Transition,
     add_exploration_noise,
     make_ddpg,
     perturb_action,
 )
 from uavdef_jax.config import AgentConfig, config_from_dict
-from uavdef_jax.replay import make_uniform_replay
+from uavdef_jax.replay import Transition, make_uniform_replay
 from uavdef_jax.training.program import make_train, make_trainer, update_keys
 
 SCALE = (2.0, 1.0)
