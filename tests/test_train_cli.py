@@ -249,3 +249,24 @@ def test_seeds_killed_between_their_saves_resume_from_the_chunk_they_share(
     err = capsys.readouterr().err
     assert "the seeds hold no checkpoint of the same chunk" in err and "[[4], []]" in err
     assert (sweep / "seed_0" / "metrics.csv").read_text() == metrics
+
+
+def test_a_progress_fn_gets_each_chunk_s_rows_as_metrics_csv_holds_them(tmp_path):
+    from uavdef_jax.config import load_config
+    from uavdef_jax.training.runner import run_training
+
+    args = train.parse_args(_tiny(tmp_path / "run", chunks=2))
+    config = load_config(args.config, args.overrides + [
+        f"train.num_envs={args.num_envs}", f"train.total_env_steps={args.total_env_steps}"])
+    calls = []
+
+    def progress_fn(chunk, rows):
+        calls.append((chunk, [dict(row) for row in rows], _rows(args.run_dir)))
+
+    result = run_training(config, args.run_dir, progress=False, progress_fn=progress_fn)
+    assert [chunk for chunk, _, _ in calls] == [1, 2]
+    written = _rows(args.run_dir)
+    for chunk, rows, csv_then in calls:
+        assert len(rows) == 1 and csv_then == written[:chunk]
+        assert {name: str(value) for name, value in rows[0].items()} == written[chunk - 1]
+    assert result.last_row == calls[-1][1][0]

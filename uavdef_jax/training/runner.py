@@ -1,11 +1,12 @@
 """The chunked runner behind `train.py`: the fused iteration, run in jitted chunks.
 
 Each chunk is one call of the compiled `run_iterations` with the state donated;
-between chunks the runner appends a row to `metrics.csv` (and to TensorBoard
-when tensorboardX is installed), updates the progress bar and, every
-`checkpoint_every_chunks` chunks and at the end, writes a checkpoint. A resumed
-run continues from the latest checkpoint and reproduces the metrics the
-uninterrupted run would have written.
+between chunks the runner hands the chunk's metrics rows to one progress
+callback (`metrics.csv`, TensorBoard when tensorboardX is installed, the
+progress bar, and the caller's `progress_fn`; `uavdef_jax.training.progress`)
+and, every `checkpoint_every_chunks` chunks and at the end, writes a checkpoint.
+A resumed run continues from the latest checkpoint and reproduces the metrics
+the uninterrupted run would have written.
 
 Before anything is written the runner checks that the run dir can be written
 and that its disk can hold the checkpoints at their peak (`disk_plan`). A write
@@ -16,12 +17,13 @@ latest complete checkpoint as it was.
 from __future__ import annotations
 
 import collections
+import contextlib
 import dataclasses
 import functools
 import shutil
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -45,6 +47,14 @@ from uavdef_jax.rundir import (
 from uavdef_jax.training import checkpoint as ckpt
 from uavdef_jax.training.metrics import MetricsLog, chunk_row, parameter_stats
 from uavdef_jax.training.program import Trainer, TrainState, iterations_program, make_trainer
+from uavdef_jax.training.progress import (
+    ProgressFn,
+    compose_progress,
+    metrics_csv_progress,
+    no_progress,
+    progress_bar_progress,
+    tensorboard_progress,
+)
 from uavdef_jax.training.sharding import state_shardings
 from uavdef_jax.training.traced import stacked_values, static_key, swept_fields, with_values
 
@@ -201,14 +211,6 @@ def _members(config: Config, run_dir: Path, seeds: Sequence[int] | None) -> list
                    seed_run_dir(run_dir, s)) for s in seeds]
 
 
-def _tensorboard_writer(run_dir: Path):
-    try:
-        from tensorboardX import SummaryWriter
-    except ImportError:
-        return None
-    return SummaryWriter(str(run_dir / "tensorboard"))
-
-
 def _stack(trees: Sequence[Any]) -> Any:
     return jax.tree.map(lambda *leaves: jax.numpy.stack(leaves), *trees)
 
@@ -361,16 +363,6 @@ def _member_tree(tree: Any, index: int, batched: bool) -> Any:
     return _unstack(tree, index) if batched else tree
 
 
-def _greedy_rates(greedy_success, trainer: Trainer, state: TrainState, key: jax.Array,
-                  batched: bool, num_members: int) -> np.ndarray:
-    """Greedy success of every member's evaluated policy [num_members] (NaN: not due)."""
-    if greedy_success is None:
-        return np.full(num_members, np.nan)
-    policy_params = jax.vmap(trainer.agent.policy_params) if batched else \
-        trainer.agent.policy_params
-    return np.atleast_1d(np.asarray(greedy_success(policy_params(state.agent), key)))
-
-
 def is_writer() -> bool:
     """Whether this process writes the run's files: the only one, or the first of a
     `jax.distributed` run (every process takes part in the checkpoints, orbax
@@ -384,13 +376,209 @@ def _barrier(name: str) -> None:
         multihost_utils.sync_global_devices(name)
 
 
-def _log_row(log: MetricsLog, writer: Any, row: dict[str, Any]) -> None:
+def _checked_members(members: Sequence[Member], batched: bool) -> list[Member]:
+    """`members` as a list; ValueError unless they can train in one program (one member
+    without `batched`, and a single `static_key`)."""
+    members = list(members)
+    if not members or (not batched and len(members) != 1):
+        raise ValueError(f"run_members needs one member, or several with batched; got "
+                         f"{len(members)} (batched={batched})")
+    if len({static_key(member.config) for member in members}) != 1:
+        raise ValueError("the members differ in fields that shape the program; train them "
+                         "in separate groups (uavdef_jax.training.traced.static_key)")
+    return members
+
+
+def _traced_values(members: Sequence[Member], batched: bool
+                   ) -> tuple[tuple[str, ...], tuple]:
+    """The fields in which the members differ, and their values: [num_members] each with
+    `batched`, the single member's scalars without."""
+    configs = [member.config for member in members]
+    swept = swept_fields(configs)
+    values = stacked_values(configs, swept)
+    return swept, (values if batched else _unstack(values, 0))
+
+
+def _prepare_run_dirs(members: Sequence[Member], resume: bool) -> None:
+    """Check that every member's run dir can take its run (`prepare_run_dir`)."""
+    for member in members:
+        prepare_run_dir(member.run_dir, member.config, resume)
+
+
+def _check_disk_space(trainer: Trainer, members: Sequence[Member], progress: bool) -> None:
+    """Refuse (`RunDirError`, nothing written) a disk that cannot hold the members'
+    checkpoints at their peak; with `progress` the writer says what they take."""
+    plan = disk_plan(members, [checkpoint_bytes(trainer)] * len(members))
+    check_disk(plan)
+    if progress and is_writer():
+        print(plan.describe(), file=sys.stderr)
+
+
+def _write_configs(members: Sequence[Member]) -> None:
+    """On the writer process, check that every run dir can be written and write its
+    config.yaml (again on a resume: the storage fields may have changed)."""
     if not is_writer():
         return
-    log.append(row)
-    if writer is not None:
-        for name, value in row.items():
-            writer.add_scalar(name, value, row["env_steps"])
+    for member in members:
+        check_writable(member.run_dir)
+        _write_config(member)
+
+
+def _episodes_so_far(logs: Sequence[MetricsLog]) -> list[int]:
+    """Episodes each member has finished in the rows of its metrics.csv."""
+    return [sum(int(float(row["episodes_in_chunk"])) for row in log.rows()) for log in logs]
+
+
+def _greedy_evaluator(trainer: Trainer, members: Sequence[Member], batched: bool
+                      ) -> Callable[[TrainState], np.ndarray]:
+    """`rates(state)`: the greedy success rate of every member's policy [num_members],
+    over the member's fixed greedy episodes (NaN when the config runs none)."""
+    keys = [greedy_eval_key(member.config.train.seed) for member in members]
+    key = _stack(keys) if batched else keys[0]
+    if not trainer.config.train.greedy_eval_episodes:
+        return lambda state: np.full(len(members), np.nan)
+    success_rate = compile_greedy_eval(trainer, batched)
+    policy_params = (jax.vmap(trainer.agent.policy_params) if batched else
+                     trainer.agent.policy_params)
+
+    def rates(state: TrainState) -> np.ndarray:
+        return np.atleast_1d(np.asarray(success_rate(policy_params(state.agent), key)))
+
+    return rates
+
+
+def _run_chunk(run_chunk, values: tuple, state: TrainState, num_iterations: int
+               ) -> tuple[TrainState, Any]:
+    """`num_iterations` iterations of the compiled chunk: the new state and the chunk's
+    `IterationMetrics` on the host (fetching them waits for the chunk to finish)."""
+    state, metrics = run_chunk(values, state, num_iterations)
+    return state, jax.device_get(metrics)
+
+
+def _greedy_due(config: Config, chunk: int) -> bool:
+    """Whether the greedy evaluation runs after `chunk`."""
+    return chunk % config.train.greedy_eval_every_chunks == 0
+
+
+def _checkpoint_due(config: Config, chunk: int, num_chunks: int) -> bool:
+    """Whether a checkpoint is written after `chunk`: every `checkpoint_every_chunks`
+    chunks, and after the last."""
+    return chunk == num_chunks or chunk % config.train.checkpoint_every_chunks == 0
+
+
+def _keep_best_policies(trainer: Trainer, members: Sequence[Member], state: TrainState,
+                        batched: bool, chunk: int, greedy: np.ndarray, best: Sequence[float]
+                        ) -> list[float]:
+    """Save the policy of every member whose greedy success beats its best so far (never
+    a NaN) as its best policy of `chunk`; the members' new bests."""
+    best = list(best)
+    for index, member in enumerate(members):
+        if greedy[index] > best[index]:  # False for NaN
+            best[index] = float(greedy[index])
+            agent = _member_tree(state.agent, index, batched)
+            ckpt.save_best_policy(member.run_dir, chunk, trainer.agent.policy_params(agent),
+                                  {"chunks": chunk, "greedy_success_rate": best[index]})
+    return best
+
+
+@dataclasses.dataclass(frozen=True)
+class _ChunkClock:
+    """Where the run stands after a chunk, the same for every member."""
+
+    chunk: int  # the chunk just run, from 1
+    iterations: int  # done by the end of it
+    chunk_iterations: int  # run in it
+    wall_time_s: float  # of the whole run so far (greedy evaluations included)
+    elapsed_s: float  # of the chunk's program alone
+
+
+def _metrics_row(config: Config, clock: _ChunkClock, agent: Any, metrics: Any,
+                 greedy: float, episodes_before: int) -> dict[str, Any]:
+    """One member's metrics.csv row of a chunk: progress counters, speeds, its greedy
+    success, then its learning metrics (`chunk_row`) and `parameter_stats`."""
+    per_iteration = config.train.num_envs * config.train.steps_per_iteration
+    learning = chunk_row(metrics)
+    return {
+        "chunk": clock.chunk,
+        "iteration": clock.iterations,
+        "env_steps": clock.iterations * per_iteration,
+        "agent_steps": clock.iterations * per_iteration * config.env.num_uavs,
+        "updates": int(agent.update_count),
+        "episodes": episodes_before + learning["episodes_in_chunk"],
+        "wall_time_s": clock.wall_time_s,
+        "env_steps_per_s": clock.chunk_iterations * per_iteration / clock.elapsed_s,
+        "updates_per_s": int(metrics.updates.sum()) / clock.elapsed_s,
+        "greedy_success_rate": float(greedy),
+        **learning,
+        **parameter_stats(agent),
+    }
+
+
+def _metrics_rows(config: Config, clock: _ChunkClock, state: TrainState, metrics: Any,
+                  batched: bool, greedy: np.ndarray, episodes: Sequence[int]
+                  ) -> list[dict[str, Any]]:
+    """Every member's `_metrics_row` of the chunk, in the members' order."""
+    return [_metrics_row(config, clock, _member_tree(state.agent, index, batched),
+                         _member_tree(metrics, index, batched), greedy[index], before)
+            for index, before in enumerate(episodes)]
+
+
+def _tensorboard_writers(members: Sequence[Member]) -> list[Any] | None:
+    """A tensorboardX `SummaryWriter` into each member's `tensorboard/` dir; None when
+    tensorboardX is not installed."""
+    try:
+        from tensorboardX import SummaryWriter
+    except ImportError:
+        return None
+    return [SummaryWriter(str(member.run_dir / "tensorboard")) for member in members]
+
+
+@contextlib.contextmanager
+def _run_progress(members: Sequence[Member], logs: Sequence[MetricsLog], config: Config,
+                  iterations_done: int, progress: bool, progress_fn: ProgressFn | None
+                  ) -> Iterator[ProgressFn]:
+    """The run's one progress callback, its writers closed on exit.
+
+    On the writer process it appends the rows to the members' metrics.csv, to
+    TensorBoard when tensorboardX is installed and (with `progress`) to a tqdm bar
+    of env steps started at `iterations_done`, then calls `progress_fn`; on the
+    other processes of a `jax.distributed` run it does nothing.
+    """
+    if not is_writer():
+        yield no_progress
+        return
+    with contextlib.ExitStack() as stack:
+        callbacks = [metrics_csv_progress(logs)]
+        boards = _tensorboard_writers(members)
+        if boards is not None:
+            for board in boards:
+                stack.callback(board.close)
+            callbacks.append(tensorboard_progress(boards))
+        if progress:
+            per_iteration = config.train.num_envs * config.train.steps_per_iteration
+            bar = stack.enter_context(tqdm(
+                total=config.num_iterations * per_iteration,
+                initial=iterations_done * per_iteration, unit="env-step", unit_scale=True,
+                dynamic_ncols=True))
+            callbacks.append(progress_bar_progress(bar))
+        if progress_fn is not None:
+            callbacks.append(progress_fn)
+        yield compose_progress(*callbacks)
+
+
+@contextlib.contextmanager
+def _write_errors_stop_the_run(members: Sequence[Member]) -> Iterator[None]:
+    """Turn a write that fails while training (a full disk) into `RunWriteError`,
+    saying what is intact and how to continue."""
+    try:
+        yield
+    except ckpt.CheckpointError as error:
+        raise RunWriteError(f"{error}; the run stopped: free disk space (or fix the dir's "
+                            f"permissions) and run again with --resume") from error
+    except OSError as error:
+        raise RunWriteError(f"cannot write {error.filename or 'a file of the run'!r}: "
+                            f"{error.strerror or error}; the run stopped and "
+                            f"{_stopped_hint(members)}") from error
 
 
 def _save_checkpoints(trainer: Trainer, members: list[Member], state: TrainState,
@@ -410,126 +598,67 @@ def _save_checkpoints(trainer: Trainer, members: list[Member], state: TrainState
 
 
 def run_training(config: Config, run_dir: str | Path, resume: bool = False,
-                 progress: bool = True, seeds: Sequence[int] | None = None) -> RunResult:
+                 progress: bool = True, seeds: Sequence[int] | None = None,
+                 progress_fn: ProgressFn | None = None) -> RunResult:
     """Train `config` into `run_dir` (or continue it with `resume=True`).
 
     With `seeds`, every seed trains at once in one vmapped program and writes a
     complete single-seed run (config, metrics, checkpoints, best policy) to
     `<run_dir>/seed_<seed>`; `RunResult.state` then carries a leading seed axis.
+    `progress_fn(chunk, rows)` is called after each chunk (see `run_members`).
     """
     run_dir = Path(run_dir)
     return run_members(_members(config, run_dir, seeds), resume, progress,
-                       batched=seeds is not None, run_dir=run_dir)
+                       batched=seeds is not None, run_dir=run_dir, progress_fn=progress_fn)
 
 
 def run_members(members: Sequence[Member], resume: bool = False, progress: bool = True,
-                batched: bool = True, run_dir: str | Path | None = None) -> RunResult:
+                batched: bool = True, run_dir: str | Path | None = None,
+                progress_fn: ProgressFn | None = None) -> RunResult:
     """Train `members` at once in one vmapped program, each into its own run dir.
 
     The members' configs may differ in their seeds and in `TRACEABLE_FIELDS`
     only (one `static_key`): the differing values are traced, one per member.
     `batched=False` runs a single member without the member axis.
+
+    After each chunk the rows (one per member, the columns of metrics.csv) go to
+    the members' metrics.csv, to TensorBoard when tensorboardX is installed, to
+    the progress bar with `progress`, and then to `progress_fn(chunk, rows)`
+    (`uavdef_jax.training.progress`), on the writer process only (`is_writer`).
     """
-    members = list(members)
-    if not members or (not batched and len(members) != 1):
-        raise ValueError(f"run_members needs one member, or several with batched; got "
-                         f"{len(members)} (batched={batched})")
-    if len({static_key(member.config) for member in members}) != 1:
-        raise ValueError("the members differ in fields that shape the program; train them "
-                         "in separate groups (uavdef_jax.training.traced.static_key)")
+    members = _checked_members(members, batched)
     config = members[0].config
-    swept = swept_fields([member.config for member in members])
-    values = stacked_values([member.config for member in members], swept)
-    if not batched:
-        values = tuple(v[0] for v in values)
-    for member in members:
-        prepare_run_dir(member.run_dir, member.config, resume)
+    swept, values = _traced_values(members, batched)
+    _prepare_run_dirs(members, resume)
     trainer = make_trainer(config)
-    plan = disk_plan(members, [checkpoint_bytes(trainer)] * len(members))
-    check_disk(plan)
-    if progress and is_writer():
-        print(plan.describe(), file=sys.stderr)
+    _check_disk_space(trainer, members, progress)
     _barrier("run dirs checked")
-    if is_writer():
-        for member in members:
-            check_writable(member.run_dir)
-            _write_config(member)  # on resume: the storage fields may have changed
+    _write_configs(members)
     logs = [MetricsLog(member.run_dir / METRICS_FILE) for member in members]
     states, chunks_done, wall_time, best = _start_states(trainer, members, resume, logs)
     _barrier("run started")
     state = _stack_members(trainer, states) if batched else states[0]
     run_chunk = chunk_runner(config, swept, batched)
-    keys = [greedy_eval_key(member.config.train.seed) for member in members]
-    greedy_key = _stack(keys) if batched else keys[0]
-    greedy_success = (compile_greedy_eval(trainer, batched)
-                      if config.train.greedy_eval_episodes else None)
+    greedy_rates = _greedy_evaluator(trainer, members, batched)
     sizes = chunk_sizes(config)
-    per_iteration = config.train.num_envs * config.train.steps_per_iteration
-    iterations = sum(sizes[:chunks_done])
-    episodes = [sum(int(float(r["episodes_in_chunk"])) for r in log.rows()) for log in logs]
-    writers = [_tensorboard_writer(member.run_dir) if is_writer() else None
-               for member in members]
-    bar = tqdm(total=config.num_iterations * per_iteration, initial=iterations * per_iteration,
-               unit="env-step", unit_scale=True, disable=not progress or not is_writer(),
-               dynamic_ncols=True)
+    episodes = _episodes_so_far(logs)
     rows: list[dict[str, Any]] = []
-    try:
+    with _run_progress(members, logs, config, sum(sizes[:chunks_done]), progress,
+                       progress_fn) as report, _write_errors_stop_the_run(members):
         for chunk in range(chunks_done + 1, len(sizes) + 1):
             started = time.perf_counter()
-            state, metrics = run_chunk(values, state, sizes[chunk - 1])
-            metrics = jax.device_get(metrics)  # blocks until the chunk is done
+            state, metrics = _run_chunk(run_chunk, values, state, sizes[chunk - 1])
             elapsed = time.perf_counter() - started
-            due = chunk % config.train.greedy_eval_every_chunks == 0
-            greedy = (_greedy_rates(greedy_success, trainer, state, greedy_key, batched,
-                                    len(members)) if due else np.full(len(members), np.nan))
+            greedy = (greedy_rates(state) if _greedy_due(config, chunk) else
+                      np.full(len(members), np.nan))
             wall_time += time.perf_counter() - started
-            iterations += sizes[chunk - 1]
-            rows = []
-            for index, member in enumerate(members):
-                agent = _member_tree(state.agent, index, batched)
-                chunk_metrics = _member_tree(metrics, index, batched)
-                if greedy[index] > best[index]:  # False for NaN
-                    best[index] = float(greedy[index])
-                    ckpt.save_best_policy(member.run_dir, chunk,
-                                          trainer.agent.policy_params(agent),
-                                          {"chunks": chunk, "greedy_success_rate": best[index]})
-                learning = chunk_row(chunk_metrics)
-                episodes[index] += learning["episodes_in_chunk"]
-                rows.append({
-                    "chunk": chunk,
-                    "iteration": iterations,
-                    "env_steps": iterations * per_iteration,
-                    "agent_steps": iterations * per_iteration * config.env.num_uavs,
-                    "updates": int(agent.update_count),
-                    "episodes": episodes[index],
-                    "wall_time_s": wall_time,
-                    "env_steps_per_s": sizes[chunk - 1] * per_iteration / elapsed,
-                    "updates_per_s": int(chunk_metrics.updates.sum()) / elapsed,
-                    "greedy_success_rate": float(greedy[index]),
-                    **learning,
-                    **parameter_stats(agent),
-                })
-                _log_row(logs[index], writers[index], rows[-1])
-            bar.update(sizes[chunk - 1] * per_iteration)
-            bar.set_postfix(episodes=sum(episodes),
-                            success=f"{np.mean([r['success_rate'] for r in rows]):.3f}",
-                            greedy=f"{np.mean(greedy):.3f}",
-                            ret=f"{np.mean([r['return_mean'] for r in rows]):.1f}",
-                            refresh=False)
-            if chunk == len(sizes) or chunk % config.train.checkpoint_every_chunks == 0:
+            best = _keep_best_policies(trainer, members, state, batched, chunk, greedy, best)
+            clock = _ChunkClock(chunk, sum(sizes[:chunk]), sizes[chunk - 1], wall_time, elapsed)
+            rows = _metrics_rows(config, clock, state, metrics, batched, greedy, episodes)
+            episodes = [row["episodes"] for row in rows]
+            report(chunk, rows)
+            if _checkpoint_due(config, chunk, len(sizes)):
                 _save_checkpoints(trainer, members, state, batched, chunk, wall_time, best)
-    except ckpt.CheckpointError as error:
-        raise RunWriteError(f"{error}; the run stopped: free disk space (or fix the dir's "
-                            f"permissions) and run again with --resume") from error
-    except OSError as error:
-        raise RunWriteError(f"cannot write {error.filename or 'a file of the run'!r}: "
-                            f"{error.strerror or error}; the run stopped and "
-                            f"{_stopped_hint(members)}") from error
-    finally:
-        bar.close()
-        for writer in writers:
-            if writer is not None:
-                writer.close()
     return RunResult(run_dir=Path(run_dir) if run_dir is not None else members[0].run_dir,
                      state=state, last_row=rows[0] if rows else {}, chunks=len(sizes),
                      seed_rows=rows)
