@@ -33,6 +33,7 @@ from benchmarks.train import DEFAULT_CONFIG, benchmark_overrides  # noqa: E402
 from uavdef_jax.config import Config, load_config  # noqa: E402
 from uavdef_jax.training.program import make_trainer  # noqa: E402
 from uavdef_jax.training.runner import chunk_runner, initial_state  # noqa: E402
+from uavdef_jax.training.traced import Hyperparameters  # noqa: E402
 
 DEFAULTS = {"num_envs": [1024, 4096], "devices": [1, 2], "iterations": 50, "repeats": 5}
 QUICK = {"num_envs": [8], "devices": [1, 2], "iterations": 2, "repeats": 1}
@@ -87,7 +88,7 @@ class Measured:
         state = initial_state(trainer, config.train.seed)
         run = chunk_runner(config, (), batched=False)
         start = time.perf_counter()
-        self.run = run.lower((), state, iterations).compile()
+        self.run = run.lower(Hyperparameters(), state, iterations).compile()
         self.compile_s = time.perf_counter() - start
         self.state, self.done, self.times_s = state, 0, []
         while self.done < config.warmup_iterations:  # every timed iteration learns
@@ -95,7 +96,7 @@ class Measured:
 
     def call(self) -> float:
         start = time.perf_counter()
-        self.state, _ = jax.block_until_ready(self.run((), self.state))
+        self.state, _ = jax.block_until_ready(self.run(Hyperparameters(), self.state))
         self.done += self.iterations
         return time.perf_counter() - start
 

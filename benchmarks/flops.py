@@ -60,6 +60,7 @@ from benchmarks.train import benchmark_overrides
 from uavdef_jax.config import Config, LearningBudgetWarning, load_config
 from uavdef_jax.training.program import Trainer, TrainState, make_trainer, update_keys
 from uavdef_jax.training.runner import chunk_runner, initial_state
+from uavdef_jax.training.traced import Hyperparameters
 
 DEFAULT_CONFIG = Path(__file__).resolve().parents[1] / "configs" / "default.yaml"
 MARKERS = ("<!-- flops-benchmark:start -->", "<!-- flops-benchmark:end -->")
@@ -277,11 +278,12 @@ def compile_run(config: Config, state: TrainState, iterations: int) -> tuple[Any
     """The CLI runner's chunk of `iterations` iterations compiled (state donated, sharded
     over `train.num_devices`), as `run(state)`, and its compile seconds."""
     start = time.perf_counter()
-    compiled = chunk_runner(config, (), batched=False).lower((), state, iterations).compile()
+    runner = chunk_runner(config, (), batched=False)
+    compiled = runner.lower(Hyperparameters(), state, iterations).compile()
     seconds = time.perf_counter() - start
 
     def run(state):
-        return compiled((), state)
+        return compiled(Hyperparameters(), state)
 
     run.compiled = compiled
     return run, seconds

@@ -71,7 +71,7 @@ def one_program(configs: list, state, iterations: int) -> dict[str, float]:
     values = stacked_values(configs, SWEPT)
 
     def run(values, state):
-        trainer = make_trainer(with_values(configs[0], SWEPT, values))
+        trainer = make_trainer(with_values(configs[0], values))
         return trainer.run_iterations(state, iterations, 1)
 
     states = jax.tree.map(lambda leaf: jax.numpy.stack([leaf] * len(configs)), state)

@@ -197,13 +197,14 @@ def test_every_traceable_field_can_vary_inside_one_program():
     configs = [config_from_dict(raw), config_from_dict(
         {name: {**raw.get(name, {}), **other.get(name, {})} for name in {*raw, *other}})]
     names = TRACEABLE_FIELDS
-    assert all(len({str(c) for c in stacked_values(configs, (name,))[0]}) == 2 for name in names)
+    assert all(len({str(c) for c in stacked_values(configs, (name,)).values[name]}) == 2
+               for name in names)
     trainer = make_trainer(configs[0])
     states = jax.vmap(trainer.init)(jax.random.split(jax.random.key(0), 2))
     first = configs[0].warmup_iterations
 
     def run(values, state):
-        member = make_trainer(with_values(configs[0], names, values))
+        member = make_trainer(with_values(configs[0], values))
         return member.run_iterations(state, 4, first)
 
     states, metrics = jax.jit(jax.vmap(run))(stacked_values(configs, names), states)

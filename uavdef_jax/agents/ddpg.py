@@ -11,7 +11,6 @@ small pure functions so that each can be tested against hand-computed values;
 
 from __future__ import annotations
 
-import numbers
 from typing import Any, NamedTuple
 
 import jax
@@ -22,6 +21,7 @@ from flax import struct
 from uavdef_jax.agents.networks import Actor, Critic
 from uavdef_jax.config import AgentConfig
 from uavdef_jax.replay import Transition
+from uavdef_jax.tracing import is_concrete
 
 Params = Any
 HL_GAUSS_SIGMA_PER_BIN = 0.75  # label std in bin widths (the HL-Gauss paper's choice)
@@ -141,7 +141,7 @@ def correlated_noise(key, previous, correlation: float):
 def ar1_step(previous, innovation, correlation: float):
     """rho * previous + sqrt(1 - rho^2) * innovation (`correlated_noise` with given
     N(0, 1) draws, of the shape of `previous`); a concrete rho = 0 returns `innovation`."""
-    if isinstance(correlation, numbers.Real) and correlation == 0:
+    if is_concrete(correlation) and correlation == 0:
         return innovation
     return correlation * previous + jnp.sqrt(1.0 - correlation**2) * innovation
 
@@ -176,9 +176,9 @@ def _optimizer(name: str, schedule: optax.Schedule, max_grad_norm: float):
     """The optimiser `name` after `clip_by_global_norm`; a norm of 0 (which may be
     traced) clips nothing, so that a sweep can vary it in one program."""
     base = {"rmsprop": optax.rmsprop, "adam": optax.adam, "sgd": optax.sgd}[name](schedule)
-    if isinstance(max_grad_norm, numbers.Real):  # a concrete value: 0 clips nothing
+    if is_concrete(max_grad_norm):
         max_norm = max_grad_norm if max_grad_norm > 0 else float("inf")
-    else:  # traced (a sweep member)
+    else:
         max_norm = jnp.where(max_grad_norm > 0, max_grad_norm, jnp.inf)
     return optax.chain(optax.clip_by_global_norm(max_norm), base)
 

@@ -37,6 +37,7 @@ from uavdef_jax.replay.ring import (
     validate_sizes,
     write_ring,
 )
+from uavdef_jax.tracing import is_concrete
 
 
 def _validate_exponents(alpha: float, mu: float, b: float) -> None:
@@ -45,7 +46,7 @@ def _validate_exponents(alpha: float, mu: float, b: float) -> None:
 
     Traced values (the members of a sweep, validated as configs) are not checked.
     """
-    if any(isinstance(value, jax.core.Tracer) for value in (alpha, mu, b)):
+    if not all(is_concrete(value) for value in (alpha, mu, b)):
         return
     for name, value in (("alpha", alpha), ("mu", mu), ("b", b)):
         if isinstance(value, bool) or not isinstance(value, numbers.Real):
@@ -91,7 +92,7 @@ def make_prioritised_replay(capacity: int, add_batch_size: int, sample_batch_siz
     """
     validate_sizes(capacity, add_batch_size, sample_batch_size)
     _validate_exponents(alpha, mu, b)
-    if not any(isinstance(value, jax.core.Tracer) for value in (alpha, mu, b)):
+    if all(is_concrete(value) for value in (alpha, mu, b)):
         alpha, mu, b = float(alpha), float(mu), float(b)
 
     def tree_value(priority: jax.Array) -> jax.Array:

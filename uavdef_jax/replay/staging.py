@@ -14,6 +14,8 @@ import jax
 import jax.numpy as jnp
 from jax import lax
 
+from uavdef_jax.tracing import is_concrete
+
 
 def select_by_priority(key: jax.Array, priorities: jax.Array, num_keep: int, alpha: float
                        ) -> jax.Array:
@@ -43,7 +45,7 @@ def select_by_priority(key: jax.Array, priorities: jax.Array, num_keep: int, alp
         raise ValueError(f"num_keep must be an int, got {num_keep!r}")
     if not 1 <= num_keep <= size:
         raise ValueError(f"num_keep must be in [1, {size}], got {num_keep}")
-    if isinstance(alpha, numbers.Real) and not (math.isfinite(alpha) and alpha >= 0):
+    if is_concrete(alpha) and not (math.isfinite(alpha) and alpha >= 0):
         raise ValueError(f"alpha must be finite and >= 0, got {alpha}")
     gumbel = jax.random.gumbel(key, (size,), jnp.float32)
     positive = priorities > 0

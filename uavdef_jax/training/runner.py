@@ -56,7 +56,13 @@ from uavdef_jax.training.progress import (
     tensorboard_progress,
 )
 from uavdef_jax.training.sharding import state_shardings
-from uavdef_jax.training.traced import stacked_values, static_key, swept_fields, with_values
+from uavdef_jax.training.traced import (
+    Hyperparameters,
+    stacked_values,
+    static_key,
+    swept_fields,
+    with_values,
+)
 
 GREEDY_EVAL_STREAM = 0x5EED  # folded into the run's seed: greedy episodes differ from training
 # Bounds of a checkpoint's size from its arrays' raw bytes: orbax's compression
@@ -335,8 +341,9 @@ def chunk_runner(config: Config, swept: tuple[str, ...], batched: bool):
     one jitted function per (`program_config`, `swept`, `batched`), so that every
     run, resume and seed of a computation traces each chunk length once.
 
-    `values` are the members' values of the `swept` fields (traced; () when only
-    seeds differ), from which each member's trainer is built inside the program.
+    `values` is the `Hyperparameters` of the `swept` fields (traced;
+    `Hyperparameters()` when only seeds differ), from which each member's trainer
+    is built inside the program (ValueError at trace time for other fields).
     With `batched` the state and values carry a leading member axis; the run
     continues from the members' shared `state.iteration`. With
     `train.num_devices` > 1 the state is in the device layout, sharded.
@@ -346,13 +353,16 @@ def chunk_runner(config: Config, swept: tuple[str, ...], batched: bool):
 
 @functools.lru_cache(maxsize=PROGRAM_CACHE_SIZE)
 def _compiled_chunk(config: Config, swept: tuple[str, ...], batched: bool):
-    def build_trainer(values):
-        return make_trainer(with_values(config, swept, values))
+    def build_trainer(values: Hyperparameters) -> Trainer:
+        return make_trainer(with_values(config, values))
 
     run = iterations_program(build_trainer, config.train.num_devices, batched)
 
-    def counted_run(values, state, num_iterations):
+    def counted_run(values: Hyperparameters, state, num_iterations):
         TRACE_COUNTS["chunk"] += 1
+        if set(values.names) != set(swept):
+            raise ValueError(f"this chunk program traces the fields {swept}, got values "
+                             f"of {values.names}")
         return run(values, state, num_iterations)
 
     return jax.jit(counted_run, static_argnums=2, donate_argnums=1)
@@ -390,7 +400,7 @@ def _checked_members(members: Sequence[Member], batched: bool) -> list[Member]:
 
 
 def _traced_values(members: Sequence[Member], batched: bool
-                   ) -> tuple[tuple[str, ...], tuple]:
+                   ) -> tuple[tuple[str, ...], Hyperparameters]:
     """The fields in which the members differ, and their values: [num_members] each with
     `batched`, the single member's scalars without."""
     configs = [member.config for member in members]
@@ -447,7 +457,7 @@ def _greedy_evaluator(trainer: Trainer, members: Sequence[Member], batched: bool
     return rates
 
 
-def _run_chunk(run_chunk, values: tuple, state: TrainState, num_iterations: int
+def _run_chunk(run_chunk, values: Hyperparameters, state: TrainState, num_iterations: int
                ) -> tuple[TrainState, Any]:
     """`num_iterations` iterations of the compiled chunk: the new state and the chunk's
     `IterationMetrics` on the host (fetching them waits for the chunk to finish)."""

@@ -6,6 +6,11 @@ members of a sweep that differ only in such values, and in their seeds, train
 in one vmapped program (`TRACEABLE_FIELDS`). Every other field (layer sizes,
 `num_envs`, the batch size, n-step, the replay kind...) shapes the program, so
 members that differ there are compiled separately (`static_key` groups them).
+
+The swept values reach a compiled program as one argument, a `Hyperparameters`
+pytree (`stacked_values`); inside the program `with_values` puts them in the
+config from which the members' trainer is built. Code that branches in Python
+on such a value asks `uavdef_jax.tracing.is_concrete` first.
 """
 
 from __future__ import annotations
@@ -13,8 +18,10 @@ from __future__ import annotations
 import dataclasses
 import json
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
+from flax import struct
 
 from uavdef_jax.config import Config, computation_dict
 
@@ -54,23 +61,42 @@ def swept_fields(configs: Sequence[Config]) -> tuple[str, ...]:
                  if len({field_value(c, name) for c in configs}) > 1)
 
 
-def stacked_values(configs: Sequence[Config], names: Sequence[str]) -> tuple[np.ndarray, ...]:
-    """Per field of `names`, the members' values [len(configs)] (int32 or float32)."""
-    values = []
+@struct.dataclass
+class Hyperparameters:
+    """The values of a program's swept fields, passed to it as one traced argument.
+
+    `values` maps each swept dotted field (``agent.gamma``, one of
+    `TRACEABLE_FIELDS`) to its value: [num_members] in the argument of a
+    vmapped program (int32 for an int field, float32 otherwise), a scalar in a
+    member's slice of it. Empty (`Hyperparameters()`) when only seeds differ.
+    """
+
+    values: dict[str, Any] = struct.field(default_factory=dict)
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        """The swept fields, in `TRACEABLE_FIELDS` order."""
+        return tuple(name for name in TRACEABLE_FIELDS if name in self.values)
+
+
+def stacked_values(configs: Sequence[Config], names: Sequence[str]) -> Hyperparameters:
+    """The members' values of the fields `names`, [len(configs)] each (int32 or float32)."""
+    values = {}
     for name in names:
         column = [field_value(c, name) for c in configs]
         dtype = np.int32 if isinstance(column[0], int) else np.float32
-        values.append(np.asarray(column, dtype))
-    return tuple(values)
+        values[name] = np.asarray(column, dtype)
+    return Hyperparameters(values)
 
 
-def with_values(config: Config, names: Sequence[str], values: Sequence) -> Config:
-    """`config` with the fields `names` set to `values` (arrays, traced in a sweep).
+def with_values(config: Config, hyperparameters: Hyperparameters) -> Config:
+    """`config` with its fields of `hyperparameters` set to their values (arrays, traced
+    in a sweep).
 
     Not validated: the members were, as concrete configs, before they were stacked.
     """
     sections = {}
-    for name, value in zip(names, values, strict=True):
+    for name, value in hyperparameters.values.items():
         section, key = name.split(".")
         sections.setdefault(section, {})[key] = value
     return dataclasses.replace(config, **{
