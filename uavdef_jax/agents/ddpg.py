@@ -391,7 +391,9 @@ class DDPG:
         refreshed after every `target_update_period`-th update. Both choices
         are `lax.cond`s on `update_index` (default `state.update_count`): pass
         the run's update index as an unbatched value and, under `vmap` over
-        seeds, the branch not taken is not computed. `noise_key` drives target
+        seeds, the branch not taken is not computed. A `target_update_period`
+        traced per member (a sweep) makes the refresh a select: the soft update
+        is computed on every update. `noise_key` drives target
         policy smoothing when it is enabled.
 
         Returns the new state, the TD errors of the batch [B] (for priorities)
