@@ -4,10 +4,13 @@ from __future__ import annotations
 
 import json
 import sys
+from pathlib import Path
 
 import pytest
 
 from benchmarks import env as env_bench
+
+PAPER = str(Path(__file__).resolve().parents[1] / "configs" / "paper.yaml")
 
 
 def _run(tmp_path):
@@ -144,7 +147,8 @@ def test_seeds_benchmark_times_both_index_variants_and_they_agree(tmp_path):
     markdown = tmp_path / "BENCHMARKS.md"
     markdown.write_text("# Benchmarks\n")
     out = tmp_path / "seeds.json"
-    assert seeds.main(["--seeds", "2", "--num-envs", "4", "--iterations", "4", "--repeats", "1",
+    assert seeds.main(["--config", PAPER, "--seeds", "2", "--num-envs", "4", "--iterations", "4",
+                       "--repeats", "1",
                        "--set", "agent.actor_hidden=[16]", "agent.critic_hidden=[16]",
                        "replay.batch_size=16", "replay.capacity=1024",
                        "--out", str(out), "--markdown", str(markdown)]) == 0
@@ -173,7 +177,9 @@ def test_sweep_benchmark_times_one_program_against_runs_one_by_one(tmp_path):
     assert "## Sweeps in one program" in markdown.read_text()
 
 
-# Small networks and buffer: the FLOP and scaling smoke runs compile in seconds.
+# Small networks and buffer: the FLOP and scaling smoke runs compile in seconds. The smoke
+# runs whose numbers do not depend on the recipe train the paper's simpler program (half
+# the compile time of configs/default.yaml's: no twin critics, n-step window or delay).
 TINY = ["agent.actor_hidden=[16]", "agent.critic_hidden=[16]", "replay.batch_size=16",
         "replay.capacity=1024"]
 
@@ -284,7 +290,8 @@ def test_scaling_benchmark_measures_every_part(tmp_path):
     markdown = tmp_path / "BENCHMARKS.md"
     markdown.write_text("# Benchmarks\n")
     out = tmp_path / "scaling.json"
-    assert scaling.main(["--quick", "--num-uavs", "2", "--capacities", "1024", "--set", *TINY,
+    assert scaling.main(["--quick", "--config", PAPER, "--num-uavs", "2", "--capacities", "1024",
+                         "--set", *TINY,
                          "--out", str(out), "--markdown", str(markdown)]) == 0
     rows = json.loads(out.read_text())["rows"]
     assert [r["num_uavs"] for r in rows["env"]] == [r["num_uavs"] for r in rows["compile"]] == [2]
@@ -324,7 +331,8 @@ def test_devices_benchmark_times_each_device_count_and_draws_it(tmp_path):
     markdown = tmp_path / "BENCHMARKS.md"
     markdown.write_text("# Benchmarks\n")
     out = tmp_path / "devices.json"
-    assert devices.main(["--quick", "--out", str(out), "--markdown", str(markdown)]) == 0
+    assert devices.main(["--quick", "--config", PAPER, "--out", str(out),
+                         "--markdown", str(markdown)]) == 0
     rows = json.loads(out.read_text())["rows"]
     assert [(r["num_envs"], r["num_devices"]) for r in rows] == [(8, 1), (8, 2)]
     assert rows[0]["speedup_best"] == 1.0
