@@ -165,8 +165,9 @@ def test_sweep_benchmark_times_one_program_against_runs_one_by_one(tmp_path):
     markdown = tmp_path / "BENCHMARKS.md"
     markdown.write_text("# Benchmarks\n")
     out = tmp_path / "sweep.json"
-    assert sweep.main(["--sizes", "2", "--num-envs", "4", "--iterations", "2",
-                       "--set", "agent.actor_hidden=[16]", "agent.critic_hidden=[16]",
+    assert sweep.main(["--config", PAPER, "--sizes", "2", "--num-envs", "4", "--iterations", "2",
+                       "--set", "replay.staging=false",  # the paper's staging halves the batch
+                       "agent.actor_hidden=[16]", "agent.critic_hidden=[16]",
                        "replay.batch_size=16", "replay.capacity=1024",
                        "--out", str(out), "--markdown", str(markdown)]) == 0
     report = json.loads(out.read_text())

@@ -62,8 +62,8 @@ def test_vmap_over_envs_and_over_params(env_and_params):
     action = jnp.zeros((NUM_ENVS, 5, 2))
     batched = step(keys, state, action, batched_params)
     for i in (0, NUM_ENVS - 1):
-        single = env.step(keys[i], jax.tree.map(lambda x, i=i: x[i], state), action[i],
-                          params.replace(attack_radius=float(radii[i])))
+        single = jax.jit(env.step)(keys[i], jax.tree.map(lambda x, i=i: x[i], state), action[i],
+                                   params.replace(attack_radius=float(radii[i])))
         chex.assert_trees_all_close(jax.tree.map(lambda x, i=i: x[i], batched), single,
                                     rtol=1e-5, atol=1e-5)
     validate_params(batched_params)  # stacked params are validated element-wise
@@ -159,7 +159,7 @@ def test_egocentric_mode_has_documented_dimension():
 @pytest.mark.parametrize("num_uavs", [1, 3])
 def test_small_swarms_pad_missing_neighbours_with_zeros(num_uavs):
     env, params = uavdef_jax.make(num_uavs=num_uavs)
-    obs, _ = env.reset(jax.random.key(0), params)
+    obs, _ = jax.jit(env.reset)(jax.random.key(0), params)
     present = num_uavs - 1
     assert np.all(np.asarray(obs[:, 10 + 8 * present:]) == 0.0)
     if present:

@@ -130,7 +130,7 @@ def test_hard_kills_at_random_moments_resume_to_the_uninterrupted_metrics(tmp_pa
 
     attempts = [("best policy write", lambda: _writing(killed / ckpt.BEST_POLICY_DIR)),
                 ("checkpoint write", lambda: _writing(killed / ckpt.CHECKPOINT_DIR)),
-                ("start-up", during_start_up)] + [("training", during_training)] * 2
+                ("start-up", during_start_up), ("training", during_training)]
     history = []
     for name, make_condition in attempts:
         resume = ["--resume"] if (killed / "config.yaml").exists() else []

@@ -7,15 +7,15 @@ from pathlib import Path
 import nbformat
 import pytest
 from nbclient import NotebookClient
+from tiny_runs import shared_run
 
-from uavdef_jax.config import load_config
 from uavdef_jax.evaluation.export import export_policy
-from uavdef_jax.training.runner import run_training
 
 ROOT = Path(__file__).resolve().parents[1]
 NOTEBOOK = ROOT / "notebooks" / "quickstart.ipynb"
 TINY = ["train.num_envs=8", "train.warmup_env_steps=200", "train.num_chunks=2",
-        "train.greedy_eval_episodes=16", "replay.capacity=4096", "replay.batch_size=32"]
+        "train.greedy_eval_episodes=16", "replay.capacity=4096", "replay.batch_size=32",
+        "agent.actor_hidden=[32,32]", "agent.critic_hidden=[32,32]"]  # split on spaces
 ENV_STEPS = 800  # two chunks of 50 iterations of 8 envs
 EPISODES = 8
 
@@ -35,11 +35,7 @@ def test_the_notebook_is_committed_without_outputs():
 
 @pytest.mark.slow
 def test_the_notebook_runs_top_to_bottom(tmp_path, monkeypatch):
-    pretrained_run = tmp_path / "pretrained-run"
-    run_training(load_config(ROOT / "configs" / "default.yaml",
-                             [*TINY, f"train.total_env_steps={ENV_STEPS}"]),
-                 pretrained_run, progress=False)
-    pretrained = export_policy(pretrained_run, tmp_path / "default-5uav")
+    pretrained = export_policy(shared_run("single"), tmp_path / "default-5uav")
     out = tmp_path / "notebook"
     for name, value in [("UAVDEF_NOTEBOOK_ENV_STEPS", ENV_STEPS),
                         ("UAVDEF_NOTEBOOK_EPISODES", EPISODES),

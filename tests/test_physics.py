@@ -13,8 +13,21 @@ from uavdef_jax.env.draws import sample_step_draws
 from uavdef_jax.env.params import zero_kill_distance
 
 
+class _JittedEnv:
+    """The env's functions, jitted: dispatched op by op they take seconds per scene shape."""
+
+    def __init__(self, env):
+        self.reset = jax.jit(env.reset)
+        self.observe = jax.jit(env.observe)
+        self.step_with_draws = jax.jit(env.step_with_draws)
+        self.step_without_reset = jax.jit(env.step_without_reset)
+
+
+ENV = _JittedEnv(uavdef_jax.UAVDefenseEnv())
+
+
 def _scene(params, uav_pos, uav_vel, enemy_pos, target_pos, guidance=0):
-    env = uavdef_jax.UAVDefenseEnv()
+    env = ENV
     _, state = env.reset(jax.random.key(0), params)
     state = state.replace(
         uav_pos=jnp.asarray(uav_pos, jnp.float32), uav_vel=jnp.asarray(uav_vel, jnp.float32),
@@ -143,13 +156,15 @@ def test_shaping_reward_by_hand(approach_coef, threat_coef):
 
 
 def test_step_without_reset_keeps_the_finished_episode():
-    env, params = uavdef_jax.make(max_steps=1)
+    _, params = uavdef_jax.make(max_steps=1)
+    env = ENV
     _, state = env.reset(jax.random.key(0), params)
     draws = sample_step_draws(jax.random.key(1), params)
     obs, stepped, _, _, truncated, info = env.step_without_reset(
         state, jnp.zeros((5, 2)), draws, params)
     assert bool(truncated) and int(stepped.step_count) == 1
-    np.testing.assert_array_equal(np.asarray(obs), np.asarray(env.observe(stepped, params)))
+    np.testing.assert_allclose(np.asarray(obs), np.asarray(env.observe(stepped, params)),
+                               rtol=1e-6, atol=1e-6)  # two programs: fused differently
     assert "final_observation" not in info
 
 

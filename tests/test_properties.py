@@ -24,7 +24,7 @@ def _compiled(num_uavs: int):
     def step(state, action, key):
         return env.step_with_draws(state, action, sample_step_draws(key, params), params)
 
-    return env, params, step
+    return env, params, step, jax.jit(env.reset), jax.jit(env.observe)
 
 
 @st.composite
@@ -54,13 +54,13 @@ def scenes(draw):
 @given(scenes())
 def test_step_outputs_are_finite_for_degenerate_geometry(scene):
     num_uavs, pos, vel, enemy, target, action, seed = scene
-    env, params, step = _compiled(num_uavs)
-    _, state = env.reset(jax.random.key(seed), params)
+    _, params, step, reset, observe = _compiled(num_uavs)
+    _, state = reset(jax.random.key(seed), params)
     state = state.replace(
         uav_pos=jnp.asarray(pos), uav_vel=jnp.asarray(vel), enemy_pos=jnp.asarray(enemy),
         target_pos=jnp.asarray(target), detected_enemy_pos=jnp.tile(jnp.asarray(enemy),
                                                                     (num_uavs, 1)))
-    obs_before = env.observe(state, params)
+    obs_before = observe(state, params)
     assert np.all(np.isfinite(np.asarray(obs_before)))
     obs, next_state, reward, terminated, truncated, info = step(
         state, jnp.asarray(action), jax.random.key(seed))

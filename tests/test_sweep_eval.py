@@ -71,9 +71,10 @@ def test_each_seed_scores_as_the_single_run_evaluator_and_the_sweep_aggregates(s
 
 
 def test_the_seeds_of_a_run_share_one_compiled_rollout(sweep, tmp_path, rollout_traces):
+    """Two seeds at two swarm sizes: one trace per size (the seeds' parameters are data)."""
     run_dir = shutil.copytree(sweep, tmp_path / "run")  # sweep_eval.json stays out of `sweep`
-    result = evaluate_sweep(run_dir, [6], episodes=11, baselines=[])
-    assert result["seeds"] == [0, 1] and len(rollout_traces) == 1
+    result = evaluate_sweep(run_dir, [6, 9], episodes=11, baselines=[])
+    assert result["seeds"] == [0, 1] and len(rollout_traces) == 2
 
 
 def test_sweep_eval_bad_input_names_the_problem(tmp_path, sweep, capsys):
