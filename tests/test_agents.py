@@ -223,8 +223,10 @@ def test_gradient_clipping_bounds_the_update():
 
 
 def _td3_agent(**overrides):
-    config = AgentConfig(critic_output="linear", optimizer="adam", actor_lr=1e-2,
-                         critic_lr=1e-2, **overrides)
+    """A small learner (two hidden layers: what these tests check does not depend on the
+    paper's five) with the TD3 options in `overrides`."""
+    config = AgentConfig(actor_hidden=(32, 32), critic_hidden=(32, 32), critic_output="linear",
+                         optimizer="adam", actor_lr=1e-2, critic_lr=1e-2, **overrides)
     agent = make_ddpg(config, SCALE)
     return agent, agent.init(jax.random.key(9), 34)
 
@@ -295,7 +297,8 @@ def test_policy_average_is_a_moving_average_of_the_actor():
     jax.tree.map(lambda a, b: np.testing.assert_allclose(a, b, rtol=1e-6, atol=1e-8),
                  first.averaged_actor_params, expected)
     plain, plain_state = _td3_agent()  # policy_average 0: the average is the online actor
-    plain_state, _, _ = plain.update(plain_state, _batch(jax.random.key(15)), jnp.ones(32))
+    plain_state, _, _ = jax.jit(plain.update)(plain_state, _batch(jax.random.key(15)),
+                                              jnp.ones(32))
     jax.tree.map(np.testing.assert_array_equal, plain.policy_params(plain_state),
                  plain_state.actor_params)
 
@@ -400,7 +403,7 @@ def test_the_preactivation_penalty_adds_c_mean_u_squared_and_unlocks_a_saturated
     obs = _batch(jax.random.key(11)).obs
     # Saturate the actor: a final bias of 8 puts full throttle and full turn everywhere.
     params = jax.tree_util.tree_map_with_path(
-        lambda path, leaf: jnp.full_like(leaf, 8.0) if "Dense_5" in str(path)
+        lambda path, leaf: jnp.full_like(leaf, 8.0) if "Dense_2" in str(path)
         and "bias" in str(path) else leaf, state.actor_params)
     u = agent.actor.apply(params, obs, squash=False)
     np.testing.assert_allclose(agent.actor.squash(u), agent.act(params, obs), rtol=1e-6)
@@ -408,7 +411,7 @@ def test_the_preactivation_penalty_adds_c_mean_u_squared_and_unlocks_a_saturated
     with_penalty = agent.actor_loss(params, state.critic_params, obs)
     without = plain.actor_loss(params, state.critic_params, obs)
     assert float(with_penalty - without) == pytest.approx(0.1 * float(jnp.mean(u**2)), rel=1e-5)
-    bias = lambda grads: grads["params"]["Dense_5"]["bias"]  # noqa: E731
+    bias = lambda grads: grads["params"]["Dense_2"]["bias"]  # noqa: E731
     saturated_grad = bias(jax.grad(plain.actor_loss)(params, state.critic_params, obs))
     assert float(jnp.max(jnp.abs(saturated_grad))) < 1e-5  # the tanh passes no gradient
     penalty_grad = bias(jax.grad(agent.actor_loss)(params, state.critic_params, obs))
@@ -431,7 +434,7 @@ def test_a_clip_actor_acts_within_the_bounds_and_learns_through_them():
     obs = _batch(jax.random.key(12)).obs
     # Push every output far past the upper bound: the action sits at the bound ...
     params = jax.tree_util.tree_map_with_path(
-        lambda path, leaf: jnp.full_like(leaf, 3.0) if "Dense_5" in str(path)
+        lambda path, leaf: jnp.full_like(leaf, 3.0) if "Dense_2" in str(path)
         and "bias" in str(path) else leaf, state.actor_params)
     np.testing.assert_allclose(agent.act(params, obs), jnp.broadcast_to(jnp.array(SCALE),
                                                                          (32, 2)))
@@ -441,6 +444,6 @@ def test_a_clip_actor_acts_within_the_bounds_and_learns_through_them():
     dq_da = jax.grad(lambda a: jnp.mean(agent.q_value(state.critic_params, obs, a)))(
         agent.act(params, obs)) * jnp.array(SCALE)
     room = jnp.where(dq_da > 0, 1.0 - u, u + 1.0) / 2.0  # negative past the bound
-    np.testing.assert_allclose(grad["params"]["Dense_5"]["bias"],
+    np.testing.assert_allclose(grad["params"]["Dense_2"]["bias"],
                                -jnp.sum(dq_da * room, axis=0), rtol=1e-4, atol=1e-7)
     assert np.all(np.asarray(dq_da * room) < 0)  # a descent step lowers every u

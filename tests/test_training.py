@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import chex
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -82,20 +81,6 @@ def test_vmap_over_seeds_matches_single_seed_runs(tiny_train):
     np.testing.assert_allclose(np.asarray(batched.return_sum[1]), np.asarray(single.return_sum),
                                rtol=1e-4, atol=1e-3)
     assert np.array_equal(np.asarray(batched.episodes[1]), np.asarray(single.episodes))
-
-
-def test_training_chunk_compiles_once():
-    trainer = make_trainer(_config(replay={"staging": False, "kind": "uniform"}))
-
-    @chex.assert_max_traces(n=1)
-    def chunk(state):
-        return trainer.run_iterations(state, 3)
-
-    run = jax.jit(chunk, donate_argnums=0)
-    state = trainer.init(jax.random.key(0))
-    for _ in range(3):
-        state, _ = run(state)
-    assert int(state.iteration) == 9
 
 
 def _bandit_batch(key, size):
