@@ -24,9 +24,10 @@ lint: $(STAMP)
 	$(VENV)/bin/ruff check .
 
 # One pytest worker per core (most of a test's time is XLA compiling, on one core); a
-# module's tests share a worker, so its module-scoped fixtures (a trained run) run once.
+# module's tests share a worker, so its module-scoped fixtures run once, and the slowest
+# modules go first (tests/conftest.py). The 25 slowest tests are listed at the end.
 test: lint
-	$(PY) -m pytest -q -n auto --dist loadfile
+	$(PY) -m pytest -q -n auto --dist loadfile --durations=25
 
 # Trains configs/default.yaml into $(RUN_DIR) (continuing it if it exists) on every device
 # that divides its sizes (both cores of a 2-core CPU: 1.47x one device, BENCHMARKS.md) and

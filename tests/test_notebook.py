@@ -7,16 +7,17 @@ from pathlib import Path
 import nbformat
 import pytest
 from nbclient import NotebookClient
-from tiny_runs import shared_run
+from tiny_runs import CHUNKS, ITERATIONS_PER_CHUNK, canonical_overrides, shared_run
 
 from uavdef_jax.evaluation.export import export_policy
 
 ROOT = Path(__file__).resolve().parents[1]
 NOTEBOOK = ROOT / "notebooks" / "quickstart.ipynb"
-TINY = ["train.num_envs=8", "train.warmup_env_steps=200", "train.num_chunks=2",
-        "train.greedy_eval_episodes=16", "replay.capacity=4096", "replay.batch_size=32",
-        "agent.actor_hidden=[32,32]", "agent.critic_hidden=[32,32]"]  # split on spaces
-ENV_STEPS = 800  # two chunks of 50 iterations of 8 envs
+# The notebook's small run is the tests' canonical computation (compiled once per pytest
+# run); the notebook splits its overrides on spaces.
+CONFIG = ROOT / "configs" / "paper.yaml"
+TINY = canonical_overrides()
+ENV_STEPS = 8 * CHUNKS * ITERATIONS_PER_CHUNK
 EPISODES = 8
 
 
@@ -37,7 +38,9 @@ def test_the_notebook_is_committed_without_outputs():
 def test_the_notebook_runs_top_to_bottom(tmp_path, monkeypatch):
     pretrained = export_policy(shared_run("single"), tmp_path / "default-5uav")
     out = tmp_path / "notebook"
-    for name, value in [("UAVDEF_NOTEBOOK_ENV_STEPS", ENV_STEPS),
+    assert not any(" " in override for override in TINY)
+    for name, value in [("UAVDEF_NOTEBOOK_CONFIG", CONFIG),
+                        ("UAVDEF_NOTEBOOK_ENV_STEPS", ENV_STEPS),
                         ("UAVDEF_NOTEBOOK_EPISODES", EPISODES),
                         ("UAVDEF_NOTEBOOK_SET", " ".join(TINY)),
                         ("UAVDEF_PRETRAINED", pretrained), ("UAVDEF_NOTEBOOK_OUT", out)]:

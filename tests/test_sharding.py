@@ -193,18 +193,28 @@ def _train_in_two_processes(run_dir: Path, extra: list[str]) -> None:
 
 
 @pytest.mark.slow
-def test_two_processes_train_checkpoint_resume_and_match_one_process(two_device_seeds,
-                                                                     tmp_path):
-    """Two processes of one device each give the metrics of seed 0 on one process's two
-    devices, and resume exactly."""
-    one_process = _rows(two_device_seeds / "seed_0")
-    run_dir = tmp_path / "distributed"
-    _train_in_two_processes(run_dir, [])
-    assert sorted(p.name for p in (run_dir / "checkpoints").iterdir()) == ["2", "4"]
-    assert _rows(run_dir) == one_process
-    shutil.rmtree(run_dir / "checkpoints" / "4")  # as if killed after chunk 2's checkpoint
+def test_two_processes_resume_checkpoint_and_match_one_process(two_device_seeds, tmp_path):
+    """Two processes of one device each resume seed 0 of the one-process two-device run
+    from its chunk-2 checkpoint (as if killed there): they train chunks 3 and 4 with the
+    one-process metrics and write a chunk-4 checkpoint holding the one-process arrays."""
+    from uavdef_jax.config import load_config
+    from uavdef_jax.training import checkpoint as ckpt
+    from uavdef_jax.training.runner import initial_state, make_trainer
+
+    one_process = two_device_seeds / "seed_0"
+    run_dir = Path(shutil.copytree(one_process, tmp_path / "distributed"))
+    shutil.rmtree(run_dir / "checkpoints" / "4")
     _train_in_two_processes(run_dir, ["--resume"])
-    assert _rows(run_dir) == one_process
+    assert _rows(run_dir) == _rows(one_process)
+    assert sorted(p.name for p in (run_dir / "checkpoints").iterdir()) == ["2", "4"]
+    template = initial_state(make_trainer(load_config(run_dir / "config.yaml")), 0)
+    written, expected = (
+        ckpt.restore_state(directory / "checkpoints" / "4", template)
+        for directory in (run_dir, one_process))
+    leaves = [jax.tree.leaves(state.replace(key=jax.random.key_data(state.key)))
+              for state in (written, expected)]
+    for got, want in zip(*leaves, strict=True):
+        np.testing.assert_allclose(np.asarray(got), np.asarray(want), rtol=1e-6, atol=1e-7)
 
 
 def test_distributed_needs_the_whole_launch_environment(tmp_path, monkeypatch, capsys):

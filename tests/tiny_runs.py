@@ -28,7 +28,7 @@ ROOT = Path(__file__).resolve().parents[1]
 SHARED_RUNS_VARIABLE = "UAVDEF_TEST_SHARED_RUNS"
 TINY = [
     "--config", str(ROOT / "configs" / "paper.yaml"), "--num-envs", "8", "--no-progress",
-    "--set", "agent.actor_hidden=[32, 32]", "--set", "agent.critic_hidden=[32, 32]",
+    "--set", "agent.actor_hidden=[32,32]", "--set", "agent.critic_hidden=[32,32]",
     "--set", "replay.capacity=8192", "--set", "replay.batch_size=32",
     "--set", "train.warmup_env_steps=160", "--set", "train.greedy_eval_episodes=16",
     # Learner state beyond networks and buffer, so that every resume test covers it.
@@ -51,6 +51,15 @@ def tiny_args(run_dir, chunks=CHUNKS, iterations_per_chunk=ITERATIONS_PER_CHUNK,
         "--run-dir", str(run_dir), "--total-env-steps", str(8 * chunks * iterations_per_chunk),
         "--set", f"train.num_chunks={chunks}", "--set", f"train.checkpoint_every_chunks={every}",
     ] + ([] if keep is None else ["--set", f"train.keep_checkpoints={keep}"])
+
+
+def canonical_overrides() -> list[str]:
+    """The canonical computation as overrides of its config file (`TINY`'s), without
+    its total env steps (8 envs x `CHUNKS` x `ITERATIONS_PER_CHUNK`)."""
+    num_envs = TINY[TINY.index("--num-envs") + 1]
+    return [value for flag, value in zip(TINY, TINY[1:], strict=False) if flag == "--set"] + [
+        f"train.num_envs={num_envs}", f"train.num_chunks={CHUNKS}",
+        "train.checkpoint_every_chunks=2"]
 
 
 def shared_run(name: str) -> Path:
