@@ -63,6 +63,7 @@ def pytest_collection_modifyitems(config, items):
     rank = {name: index for index, name in enumerate(SLOW_MODULES)}
     items.sort(key=lambda item: rank.get(item.path.name, len(rank)))
 
+
 settings.register_profile(
     "ci", max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow]
 )
