@@ -255,7 +255,7 @@ def test_a_progress_fn_gets_each_chunk_s_rows_as_metrics_csv_holds_them(tmp_path
     from uavdef_jax.config import load_config
     from uavdef_jax.training.runner import run_training
 
-    args = train.parse_args(_tiny(tmp_path / "run", chunks=2))
+    args = train.parse_args(_tiny(tmp_path / "run"))  # the canonical program: no compile
     config = load_config(args.config, args.overrides + [
         f"train.num_envs={args.num_envs}", f"train.total_env_steps={args.total_env_steps}"])
     calls = []
@@ -264,7 +264,7 @@ def test_a_progress_fn_gets_each_chunk_s_rows_as_metrics_csv_holds_them(tmp_path
         calls.append((chunk, [dict(row) for row in rows], _rows(args.run_dir)))
 
     result = run_training(config, args.run_dir, progress=False, progress_fn=progress_fn)
-    assert [chunk for chunk, _, _ in calls] == [1, 2]
+    assert [chunk for chunk, _, _ in calls] == [1, 2, 3, 4]
     written = _rows(args.run_dir)
     for chunk, rows, csv_then in calls:
         assert len(rows) == 1 and csv_then == written[:chunk]

@@ -42,12 +42,9 @@ from uavdef_jax.tracing import is_concrete
 
 def _validate_exponents(alpha: float, mu: float, b: float) -> None:
     """Raise ValueError naming the argument unless alpha >= 0, mu > 0, b >= 0 are finite
-    and a priority of 1 gets a positive, finite float32 tree value mu + b.
-
-    Traced values (the members of a sweep, validated as configs) are not checked.
+    and a priority of 1 gets a positive, finite float32 tree value mu + b (concrete
+    values only).
     """
-    if not all(is_concrete(value) for value in (alpha, mu, b)):
-        return
     for name, value in (("alpha", alpha), ("mu", mu), ("b", b)):
         if isinstance(value, bool) or not isinstance(value, numbers.Real):
             raise ValueError(f"{name} must be a real number, got {value!r}")
@@ -91,8 +88,8 @@ def make_prioritised_replay(capacity: int, add_batch_size: int, sample_batch_siz
     (`sum_tree.rebuild_top`); no tree node is ever updated by a delta, so nothing drifts.
     """
     validate_sizes(capacity, add_batch_size, sample_batch_size)
-    _validate_exponents(alpha, mu, b)
-    if all(is_concrete(value) for value in (alpha, mu, b)):
+    if all(is_concrete(value) for value in (alpha, mu, b)):  # else traced: a sweep's
+        _validate_exponents(alpha, mu, b)  # members were validated as configs
         alpha, mu, b = float(alpha), float(mu), float(b)
 
     def tree_value(priority: jax.Array) -> jax.Array:
