@@ -97,9 +97,12 @@ def _writing(directory):
 
 
 def _written(run_dir, since):
-    """Metrics rows the run has written since time `since` (0 before its first write)."""
+    """Metrics rows the run has written since time `since` (0 before its first write):
+    whole lines past the header, since the child may be writing the file as it is read."""
     path = run_dir / "metrics.csv"
-    return len(_rows(run_dir)) if path.exists() and path.stat().st_mtime > since else 0
+    if not path.exists() or path.stat().st_mtime <= since:
+        return 0
+    return max(path.read_text().count("\n") - 1, 0)
 
 
 @pytest.mark.slow
