@@ -175,21 +175,29 @@ def _free_port() -> int:
 
 
 def _train_in_two_processes(run_dir: Path, extra: list[str]) -> None:
-    """train.py --distributed as two local processes (one CPU device each, gloo collectives)."""
+    """train.py --distributed as two local processes (one CPU device each, gloo collectives).
+
+    Their output goes to files, not pipes: a process blocked on a full pipe that nobody
+    reads yet would stall the other one at their next collective."""
     port = _free_port()
-    processes = []
+    processes, logs = [], []
     for process_id in (0, 1):
         environment = {**os.environ, "JAX_COORDINATOR_ADDRESS": f"127.0.0.1:{port}",
                        "JAX_NUM_PROCESSES": "2", "JAX_PROCESS_ID": str(process_id),
                        "JAX_NUM_CPU_DEVICES": "1", "JAX_PLATFORMS": "cpu"}
         environment.pop("XLA_FLAGS", None)
-        processes.append(subprocess.Popen(
-            [sys.executable, str(ROOT / "train.py"), *TINY_CLI, "--distributed",
-             "--run-dir", str(run_dir), *extra],
-            env=environment, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True))
-    outputs = [process.communicate(timeout=600)[0] for process in processes]
-    for process, output in zip(processes, outputs, strict=True):
-        assert process.returncode == 0, output
+        logs.append(run_dir.parent / f"process_{process_id}.log")
+        with logs[-1].open("w") as log:
+            processes.append(subprocess.Popen(
+                [sys.executable, str(ROOT / "train.py"), *TINY_CLI, "--distributed",
+                 "--run-dir", str(run_dir), *extra],
+                env=environment, stdout=log, stderr=subprocess.STDOUT))
+    try:
+        for process, log in zip(processes, logs, strict=True):
+            assert process.wait(timeout=600) == 0, log.read_text()
+    finally:  # one that failed leaves the other waiting at a collective
+        for process in processes:
+            process.kill()
 
 
 @pytest.mark.slow

@@ -67,7 +67,10 @@ def test_uniform_replay_runs_checkpoint_and_resume(tmp_path):
 
 def test_a_resumed_run_traces_each_chunk_program_once(finished_run, tmp_path):
     """Killed after chunk 2's checkpoint and resumed in the same process: the resume
-    reuses the compiled chunk, initial state and greedy evaluation (one trace each)."""
+    reuses the compiled chunk, initial state and greedy evaluation (one trace each),
+    and a fresh run and a resume share one executable of each (a restored state is
+    laid out as a fresh one)."""
+    from uavdef_jax.config import load_config
     from uavdef_jax.training import runner
 
     run_dir = copy_run(finished_run, tmp_path / "run")
@@ -79,6 +82,9 @@ def test_a_resumed_run_traces_each_chunk_program_once(finished_run, tmp_path):
     assert train.main(_tiny(run_dir) + ["--resume"]) == 0
     assert train.main(_tiny(tmp_path / "seed1") + ["--seed", "1"]) == 0
     assert dict(runner.TRACE_COUNTS) == traced
+    config = load_config(run_dir / "config.yaml")
+    assert runner.chunk_runner(config, (), batched=False)._cache_size() == 1
+    assert runner.compile_greedy_eval(runner.make_trainer(config))._cache_size() == 1
     assert _learning_columns(_rows(run_dir)) == _learning_columns(_rows(finished_run))
     assert _learning_columns(_rows(tmp_path / "seed1")) != _learning_columns(_rows(run_dir))
 

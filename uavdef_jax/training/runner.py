@@ -30,6 +30,7 @@ from typing import Any
 import jax
 import numpy as np
 from jax.experimental import multihost_utils
+from jax.sharding import SingleDeviceSharding
 from tqdm import tqdm
 
 from uavdef_jax.config import Config, TrainConfig, config_to_dict, save_config
@@ -242,8 +243,8 @@ def _compiled_init(config: Config):
         TRACE_COUNTS["init"] += 1
         return trainer.init(key)
 
-    if trainer.num_shards == 1:
-        return jax.jit(init)
+    if trainer.num_shards == 1:  # committed, as a restored checkpoint is: one executable
+        return jax.jit(init, out_shardings=SingleDeviceSharding(jax.devices()[0]))
     shardings = state_shardings(jax.eval_shape(trainer.init, jax.random.key(0)),
                                 device_mesh(trainer.num_shards), batched=False)
     return jax.jit(init, out_shardings=shardings)
