@@ -1,4 +1,6 @@
-# All targets bootstrap .venv from a bare python3 first.
+# All targets bootstrap .venv from a bare python3 first. Packages are installed without
+# byte-compiling them (--no-compile: half the install time); Python compiles the modules
+# it imports, once, on first import.
 PYTHON ?= python3
 VENV := .venv
 PY := $(VENV)/bin/python
@@ -11,11 +13,11 @@ RUN_DIR ?= runs/default
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
-	$(PY) -m pip install -q -e ".[dev]"
+	$(PY) -m pip install -q --no-compile -e ".[dev]"
 	touch $@
 
 $(BENCH_STAMP): $(STAMP)
-	$(PY) -m pip install -q -e ".[dev,bench]"
+	$(PY) -m pip install -q --no-compile -e ".[dev,bench]"
 	touch $@
 
 install: $(STAMP)
@@ -24,10 +26,12 @@ lint: $(STAMP)
 	$(VENV)/bin/ruff check .
 
 # One pytest worker per core (most of a test's time is XLA compiling, on one core); a
-# module's tests share a worker, so its module-scoped fixtures run once, and the slowest
-# modules go first (tests/conftest.py). The 25 slowest tests are listed at the end.
+# module's tests share a worker, so its module-scoped fixtures run once, and the modules
+# are handed out in tests/conftest.py's order, the slowest first (--no-loadscope-reorder:
+# xdist would otherwise order them by their number of tests). The 25 slowest tests are
+# listed at the end.
 test: lint
-	$(PY) -m pytest -q -n auto --dist loadfile --durations=25
+	$(PY) -m pytest -q -n auto --dist loadfile --no-loadscope-reorder --durations=25
 
 # Trains configs/default.yaml into $(RUN_DIR) (continuing it if it exists) on every device
 # that divides its sizes (both cores of a 2-core CPU: 1.47x one device, BENCHMARKS.md) and

@@ -11,8 +11,9 @@ each pytest run (`JAX_COMPILATION_CACHE_DIR`, set before the workers start)
 and removed at its end, so no run reuses another's compiles. The finished tiny
 runs that tests share (`tiny_runs.shared_run`) live in a second such directory.
 
-The slowest modules are handed to the workers first (`SLOW_MODULES`), so that
-no worker is left with one of them while the other idles at the end.
+The slowest modules are handed to the workers first (`SLOW_MODULES`; the
+Makefile's `--no-loadscope-reorder` keeps that order), so that no worker is left
+with one of them while the other idles at the end.
 """
 
 from __future__ import annotations
@@ -35,11 +36,14 @@ CACHE_VARIABLE = "JAX_COMPILATION_CACHE_DIR"
 # The run's dirs, made by the controller and inherited by the workers: variable -> prefix.
 RUN_DIRS = {CACHE_VARIABLE: "uavdef-jax-test-compiles-",
             SHARED_RUNS_VARIABLE: "uavdef-jax-test-runs-"}
-# Modules of a minute or more on one worker (pytest --durations), slowest first.
-SLOW_MODULES = ("test_benchmarks_smoke.py", "test_faults.py", "test_sharding.py",
-                "test_train_cli.py", "test_sweep_eval.py", "test_neighbour_critic.py",
-                "test_training.py", "test_sweep.py", "test_reference.py", "test_figures.py",
-                "test_agents.py")
+# Modules by their time on one worker (pytest --durations), slowest first, so that the
+# last module a worker takes is a short one; the others follow in collection order.
+SLOW_MODULES = ("test_benchmarks_smoke.py", "test_sharding.py", "test_sweep.py",
+                "test_train_cli.py", "test_training.py", "test_faults.py", "test_agents.py",
+                "test_evaluate.py", "test_export.py", "test_notebook.py", "test_figures.py",
+                "test_neighbour_critic.py", "test_draws.py", "test_reference.py",
+                "test_env_api.py", "test_replay.py", "test_adapter_jaxmarl.py", "test_fuzz.py",
+                "test_sweep_eval.py", "test_params.py", "test_physics.py")
 
 
 def pytest_configure(config):

@@ -52,7 +52,7 @@ def test_reset_and_step_shapes_dtypes_and_spaces(env_and_params):
 def test_vmap_over_envs_and_over_params(env_and_params):
     env, params = env_and_params
     keys = jax.random.split(jax.random.key(0), NUM_ENVS)
-    obs, state = jax.vmap(env.reset, (0, None))(keys, params)
+    obs, state = jax.jit(jax.vmap(env.reset, (0, None)))(keys, params)
     assert obs.shape == (NUM_ENVS, 5, 34)
     # Domain randomisation: a different attack radius per env, one program.
     radii = jnp.linspace(1.0, 4.0, NUM_ENVS)
@@ -195,7 +195,7 @@ def test_action_space_works_with_traced_params(env_and_params):
 def test_state_stays_float32_with_x64_enabled():
     with jax.enable_x64(True):
         env, params = uavdef_jax.make()
-        obs, state = env.reset(jax.random.key(0), params)
+        obs, state = jax.jit(env.reset)(jax.random.key(0), params)
 
         def body(state, key):
             obs, state, reward, *_ = env.step(key, state, jnp.zeros((5, 2), jnp.float32), params)

@@ -26,7 +26,9 @@ from uavdef_jax.training.checkpoint import CheckpointError
 from uavdef_jax.viz import curves
 
 PAPER = Path(__file__).parents[1] / "configs" / "paper.yaml"
-EPISODES = 32
+# One episode count for every evaluation of the suite at 5 UAVs (the notebook's, the
+# sweeps', the rollout command's): each policy's rollout compiles once per pytest run.
+EPISODES = 16
 BASELINES = {"random", "pursuit", "intercept"}
 
 
@@ -109,12 +111,13 @@ def test_cli_evaluates_another_swarm_size_from_a_given_checkpoint(result, run_di
 
 def test_cli_evaluates_the_best_policy(run_dir, tmp_path, capsys):
     run = copy_run(run_dir, tmp_path)
-    code = evaluate.main(["--run-dir", str(run), "--episodes", "8", "--checkpoint", "best",
+    code = evaluate.main(["--run-dir", str(run), "--episodes", str(EPISODES), "--checkpoint",
+                          "best",
                           "--no-figures", "--baselines"])
     assert code == 0, capsys.readouterr().err
     written = json.loads((run / "eval.json").read_text())
     assert "best_policy" in written["checkpoint"]
-    check_summary(written["learned"], 8)
+    check_summary(written["learned"], EPISODES)
 
 
 def _remove_best_policy(run: Path) -> None:

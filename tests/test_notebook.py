@@ -18,7 +18,7 @@ NOTEBOOK = ROOT / "notebooks" / "quickstart.ipynb"
 CONFIG = ROOT / "configs" / "paper.yaml"
 TINY = canonical_overrides()
 ENV_STEPS = 8 * CHUNKS * ITERATIONS_PER_CHUNK
-EPISODES = 8
+EPISODES = 16  # test_evaluate.py's: the same compiled rollouts
 
 
 def repo_state() -> tuple:

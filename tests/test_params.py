@@ -73,9 +73,9 @@ def test_error_message_states_the_allowed_range():
 @pytest.mark.parametrize("num_uavs", [5, 30])
 def test_zero_neighbours_works_for_any_swarm(num_uavs):
     env, params = uavdef_jax.make(num_uavs=num_uavs, num_neighbours=0)
-    obs, state = env.reset(jax.random.key(0), params)
+    obs, state = jax.jit(env.reset)(jax.random.key(0), params)
     assert obs.shape == (num_uavs, 10)
-    obs, *_ = env.step(jax.random.key(1), state, jnp.zeros((num_uavs, 2)), params)
+    obs, *_ = jax.jit(env.step)(jax.random.key(1), state, jnp.zeros((num_uavs, 2)), params)
     assert obs.shape == (num_uavs, 10)
 
 

@@ -11,14 +11,14 @@ from uavdef_jax import rollout
 
 def test_cli_prints_summary_and_writes_figure_and_json(tmp_path, capsys):
     figure, summary = tmp_path / "episode.png", tmp_path / "new" / "dir" / "summary.json"
-    code = rollout.main(["--policy", "intercept", "--episodes", "64", "--plot", str(figure),
+    code = rollout.main(["--policy", "intercept", "--episodes", "16", "--plot", str(figure),
                          "--json", str(summary)])
     assert code == 0
     printed = capsys.readouterr().out
     assert "pure_pursuit" in printed and "collision_course" in printed and "95% CI" in printed
     assert figure.stat().st_size > 10_000
     data = json.loads(summary.read_text())
-    assert data["episodes"] == 64 and set(data["per_guidance"]) == {
+    assert data["episodes"] == 16 and set(data["per_guidance"]) == {
         "pure_pursuit", "collision_course"}
 
 

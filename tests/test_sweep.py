@@ -47,7 +47,7 @@ def _metrics(path: Path) -> list[dict[str, float]]:
 
 @pytest.mark.filterwarnings("ignore::uavdef_jax.config.LearningBudgetWarning")
 def test_a_two_by_two_sweep_equals_the_four_runs_one_by_one(tmp_path, capsys):
-    path = _write_sweep(tmp_path, seeds=[0, 1], eval_episodes=32,
+    path = _write_sweep(tmp_path, seeds=[0, 1], eval_episodes=16,
                         grid={"agent.actor_lr": [1e-4, 1e-3], "replay.alpha": [0.6]})
     sweep = load_sweep(path)
     members = sweep.members(tmp_path / "sweep")
@@ -75,9 +75,9 @@ def test_a_two_by_two_sweep_equals_the_four_runs_one_by_one(tmp_path, capsys):
                                                  "actor_lr=0.001_alpha=0.6"}
     assert table[0]["agent.actor_lr"] in ("0.0001", "0.001")
     summary = json.loads((tmp_path / "sweep" / "summary.json").read_text())
-    intercept = summary["intercept"]  # the heuristic on the same 32 episodes as the variants
-    assert intercept["episodes"] == 32 and intercept["success_rate"] > 0.8
-    assert intercept["outcomes"]["enemy_destroyed"] == round(32 * intercept["success_rate"])
+    intercept = summary["intercept"]  # the heuristic on the same 16 episodes as the variants
+    assert intercept["episodes"] == 16 and intercept["success_rate"] > 0.8
+    assert intercept["outcomes"]["enemy_destroyed"] == round(16 * intercept["success_rate"])
     assert (tmp_path / "sweep" / "summary.png").stat().st_size > 0
     assert train_sweep(sweep, tmp_path / "sweep", resume=True, progress=False) == []
     with pytest.raises(RunDirError, match="--resume"):
@@ -200,7 +200,7 @@ def test_every_traceable_field_can_vary_inside_one_program():
     assert all(len({str(c) for c in stacked_values(configs, (name,)).values[name]}) == 2
                for name in names)
     trainer = make_trainer(configs[0])
-    states = jax.vmap(trainer.init)(jax.random.split(jax.random.key(0), 2))
+    states = jax.jit(jax.vmap(trainer.init))(jax.random.split(jax.random.key(0), 2))
     first = configs[0].warmup_iterations
 
     def run(values, state):

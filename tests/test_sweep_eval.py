@@ -48,23 +48,23 @@ def test_seed_spread_by_hand():
 
 
 def test_each_seed_scores_as_the_single_run_evaluator_and_the_sweep_aggregates(sweep, capsys):
-    assert sweep_eval.main(["--run-dir", str(sweep), "--num-uavs", "7", "--episodes", "24",
+    assert sweep_eval.main(["--run-dir", str(sweep), "--num-uavs", "7", "--episodes", "16",
                             "--baselines", "pursuit"]) == 0
-    assert sweep_eval.main(["--run-dir", str(sweep), "--num-uavs", "5", "--episodes", "24",
+    assert sweep_eval.main(["--run-dir", str(sweep), "--num-uavs", "5", "--episodes", "16",
                             "--baselines", "pursuit"]) == 0
     table = capsys.readouterr().out
-    assert "| 5 | 24 |" in table and "| 7 | 24 |" in table and "pursuit" in table
+    assert "| 5 | 16 |" in table and "| 7 | 16 |" in table and "pursuit" in table
     result = json.loads((sweep / sweep_eval.SWEEP_EVAL_FILE).read_text())
     assert result["seeds"] == [0, 1] and list(result["sizes"]) == ["5", "7"]
     for size in ("5", "7"):
-        assert result["sizes"][size]["episodes"] == 24
+        assert result["sizes"][size]["episodes"] == 16
         entry = result["sizes"][size]
         rates = [entry["seeds"][s]["success_rate"] for s in ("0", "1")]
         assert entry["mean_success"] == pytest.approx(np.mean(rates))
-        assert entry["pooled"]["episodes"] == 48
-        assert entry["pooled"]["outcomes"]["enemy_destroyed"] == round(24 * sum(rates))
+        assert entry["pooled"]["episodes"] == 32
+        assert entry["pooled"]["outcomes"]["enemy_destroyed"] == round(16 * sum(rates))
         assert set(result["baselines"][size]) == {"pursuit"}
-    single = evaluate_run(sweep / "seed_1", num_uavs=7, episodes=24, checkpoint="best",
+    single = evaluate_run(sweep / "seed_1", num_uavs=7, episodes=16, checkpoint="best",
                           figures=False, baselines=["pursuit"])
     assert single["learned"] == result["sizes"]["7"]["seeds"]["1"]
     assert single["baselines"]["pursuit"] == result["baselines"]["7"]["pursuit"]
