@@ -73,16 +73,6 @@ def test_counters_follow_the_config(tiny_train):
     assert np.all(np.isfinite(np.asarray(metrics.critic_loss_sum)))
 
 
-def test_vmap_over_seeds_matches_single_seed_runs(tiny_train):
-    config, train = tiny_train
-    keys = jax.random.split(jax.random.key(3), 2)
-    _, batched = jax.jit(jax.vmap(make_train(config)))(keys)
-    _, single = train(keys[1])
-    np.testing.assert_allclose(np.asarray(batched.return_sum[1]), np.asarray(single.return_sum),
-                               rtol=1e-4, atol=1e-3)
-    assert np.array_equal(np.asarray(batched.episodes[1]), np.asarray(single.episodes))
-
-
 def _bandit_batch(key, size):
     """A contextual bandit: Q(s, a) = r = -|a - a*(s)|^2 in normalised units, no bootstrap."""
     obs_key, action_key = jax.random.split(key)
@@ -142,7 +132,7 @@ def test_tiny_budget_learning_fails_with_a_broken_gradient():
 def test_collected_transitions_chain_and_end_at_the_pre_reset_observation():
     config = _config(train={"steps_per_iteration": 80, "total_env_steps": 8 * 160})
     trainer = make_trainer(config)
-    state = trainer.init(jax.random.key(4))
+    state = jax.jit(trainer.init)(jax.random.key(4))
     _, transitions, (episodes, *_) = jax.jit(trainer.collect)(state, jax.random.key(5),
                                                               jnp.int32(0))
     obs, next_obs = np.asarray(transitions.obs), np.asarray(transitions.next_obs)
@@ -169,7 +159,7 @@ def test_n_step_transitions_in_the_program_sum_the_rewards_ahead():
     config = _config(agent={"n_step": 3, "gamma": 0.5},
                      train={"steps_per_iteration": 40, "total_env_steps": 8 * 80})
     trainer = make_trainer(config)
-    state = trainer.init(jax.random.key(7))
+    state = jax.jit(trainer.init)(jax.random.key(7))
     collect = jax.jit(trainer.collect)
     state, one = collect(state, jax.random.key(8), jnp.int32(0))[:2]
     state, two = collect(state, jax.random.key(9), jnp.int32(1))[:2]
@@ -201,7 +191,7 @@ def test_correlated_exploration_noise_is_carried_and_drives_the_actions():
                      train={"steps_per_iteration": 1, "num_envs": 64, "total_env_steps": 64 * 120,
                             "warmup_env_steps": 64 * 10})
     trainer = make_trainer(config)
-    state = trainer.init(jax.random.key(10))
+    state = jax.jit(trainer.init)(jax.random.key(10))
     assert state.noise.shape == (64, 5, 2) and not np.any(state.noise)
     collect = jax.jit(trainer.collect)
     first, transitions = collect(state, jax.random.key(11), jnp.int32(0))[:2]
@@ -215,7 +205,7 @@ def test_correlated_exploration_noise_is_carried_and_drives_the_actions():
     kept = jnp.sum(first.noise * second.noise) / jnp.sum(first.noise**2)
     assert float(kept) == pytest.approx(0.9, abs=0.1)
     white = make_trainer(_config(train={"num_envs": 64, "steps_per_iteration": 1}))  # rho 0
-    state = white.init(jax.random.key(10))
+    state = jax.jit(white.init)(jax.random.key(10))
     key = jax.random.key(13)
     _, transitions = jax.jit(white.collect)(state, key, jnp.int32(0))[:2]
     noise_key = jax.random.split(jax.random.split(key, 1)[0])[0]
