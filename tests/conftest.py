@@ -8,8 +8,7 @@ program (a tiny run and its resume, `train.py` in a subprocess, fixtures of
 several modules). The run therefore shares one JAX persistent compilation
 cache between its workers and their subprocesses: a directory made fresh for
 each pytest run (`JAX_COMPILATION_CACHE_DIR`, set before the workers start)
-and removed at its end, so no run reuses another's compiles. Every compile goes
-in, however short (`JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS=0`). The finished tiny
+and removed at its end, so no run reuses another's compiles. The finished tiny
 runs that tests share (`tiny_runs.shared_run`) live in a second such directory.
 
 The slowest modules are handed to the workers first (`SLOW_MODULES`; the
@@ -34,11 +33,6 @@ from tiny_runs import SHARED_RUNS_VARIABLE  # noqa: E402
 import uavdef_jax  # noqa: E402
 
 CACHE_VARIABLE = "JAX_COMPILATION_CACHE_DIR"
-# Every compile goes into the cache, not only those over JAX's default second: the many
-# small ones (ops run outside jit, checksums, ...) would otherwise be compiled again by
-# the other worker and by every `train.py` child (the second run of test_env_api.py and
-# test_params.py in one cache: 26 s with the default, 10.5 s with this).
-MIN_COMPILE_TIME_VARIABLE = "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"
 # The run's dirs, made by the controller and inherited by the workers: variable -> prefix.
 RUN_DIRS = {CACHE_VARIABLE: "uavdef-jax-test-compiles-",
             SHARED_RUNS_VARIABLE: "uavdef-jax-test-runs-"}
@@ -54,16 +48,13 @@ SLOW_MODULES = ("test_benchmarks_smoke.py", "test_sharding.py", "test_sweep.py",
 
 def pytest_configure(config):
     """The controller (or a run without workers) makes the run's compilation cache and
-    shared-runs dir and lets every compile into the cache; the workers and their
-    children inherit these variables, and every test process points JAX at the cache."""
+    shared-runs dir; the workers inherit their variables, and every process points JAX
+    at the cache."""
     if not hasattr(config, "workerinput"):
         config.uavdef_run_dirs = [name for name in RUN_DIRS if name not in os.environ]
         for name in config.uavdef_run_dirs:
             os.environ[name] = tempfile.mkdtemp(prefix=RUN_DIRS[name])
-        os.environ.setdefault(MIN_COMPILE_TIME_VARIABLE, "0")
     jax.config.update("jax_compilation_cache_dir", os.environ[CACHE_VARIABLE])
-    jax.config.update("jax_persistent_cache_min_compile_time_secs",
-                      float(os.environ[MIN_COMPILE_TIME_VARIABLE]))
 
 
 def pytest_unconfigure(config):

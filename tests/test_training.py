@@ -171,7 +171,7 @@ def test_n_step_transitions_in_the_program_sum_the_rewards_ahead():
     single = make_trainer(_config(agent={"gamma": 0.5},
                                   train={"steps_per_iteration": 40,
                                          "total_env_steps": 8 * 80}))
-    fresh = single.init(jax.random.key(7))
+    fresh = jax.jit(single.init)(jax.random.key(7))  # as the n-step trainer's
     s1, a = jax.jit(single.collect)(fresh, jax.random.key(8), jnp.int32(0))[:2]
     b = jax.jit(single.collect)(s1, jax.random.key(9), jnp.int32(1))[1]
     r1 = np.concatenate([a.reward, b.reward])  # the same episodes, 1-step rewards
