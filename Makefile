@@ -25,7 +25,7 @@ install: $(STAMP)
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .
 
-# One pytest worker per core (most of a test's time is XLA compiling, on one core); a
+# One pytest worker per core (most of a test's time is XLA compiling); a
 # module's tests share a worker, so its module-scoped fixtures run once, and the modules
 # are handed out in tests/conftest.py's order, the slowest first (--no-loadscope-reorder:
 # xdist would otherwise order them by their number of tests). The 25 slowest tests are

@@ -26,8 +26,8 @@ from uavdef_jax.training.checkpoint import CheckpointError
 from uavdef_jax.viz import curves
 
 PAPER = Path(__file__).parents[1] / "configs" / "paper.yaml"
-# One episode count for every evaluation of the suite at 5 UAVs (the notebook's, the
-# sweeps', the rollout command's): each policy's rollout compiles once per pytest run.
+# The suite's episode count at 5 UAVs: the notebook, the rollout command and the other
+# evaluations of the canonical run reuse these compiled rollouts.
 EPISODES = 16
 BASELINES = {"random", "pursuit", "intercept"}
 
@@ -111,9 +111,8 @@ def test_cli_evaluates_another_swarm_size_from_a_given_checkpoint(result, run_di
 
 def test_cli_evaluates_the_best_policy(run_dir, tmp_path, capsys):
     run = copy_run(run_dir, tmp_path)
-    code = evaluate.main(["--run-dir", str(run), "--episodes", str(EPISODES), "--checkpoint",
-                          "best",
-                          "--no-figures", "--baselines"])
+    code = evaluate.main(["--run-dir", str(run), "--episodes", str(EPISODES),
+                          "--checkpoint", "best", "--no-figures", "--baselines"])
     assert code == 0, capsys.readouterr().err
     written = json.loads((run / "eval.json").read_text())
     assert "best_policy" in written["checkpoint"]
@@ -264,8 +263,8 @@ def test_curves_report_unusable_metrics(tmp_path):
 def test_cli_writes_to_out_and_leaves_the_run_dir_alone(run_dir, tmp_path, capsys):
     run = copy_run(run_dir, tmp_path)
     out = tmp_path / "elsewhere"
-    code = evaluate.main(["--run-dir", str(run), "--episodes", "4", "--checkpoint", "best",
-                          "--baselines", "--out", str(out)])
+    code = evaluate.main(["--run-dir", str(run), "--episodes", str(EPISODES),
+                          "--checkpoint", "best", "--baselines", "--out", str(out)])
     assert code == 0, capsys.readouterr().err
     written = json.loads((out / "eval.json").read_text())
     assert (written["run_dir"], written["policy_dir"], written["out_dir"]) == (

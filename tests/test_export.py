@@ -102,11 +102,11 @@ def test_evaluate_a_policy_dir_without_the_run_writes_to_out(policy_dir, tmp_pat
 
 def test_evaluate_a_policy_dir_writes_to_runs_eval_by_default(policy_dir, tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
-    result = evaluate_run(None, checkpoint=policy_dir, episodes=4, figures=False,
-                                   baselines=[])
+    result = evaluate_run(None, checkpoint=policy_dir, episodes=16, figures=False,
+                          baselines=[])  # test_evaluate.py's count: its compiled rollout
     out = Path("runs") / "eval" / policy_dir.name
     assert result["out_dir"] == str(out)
-    assert json.loads((out / "eval.json").read_text())["episodes"] == 4
+    assert json.loads((out / "eval.json").read_text())["episodes"] == 16
     assert not (policy_dir / "eval.json").exists()
 
 
