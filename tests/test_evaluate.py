@@ -9,6 +9,7 @@ import shutil
 from pathlib import Path
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 from matplotlib.figure import Figure
@@ -302,3 +303,39 @@ def test_two_checkpoints_of_one_network_share_one_compiled_rollout(rollout_trace
     assert len(rollout_traces) == 1
     assert hash(policies[0]) == hash(policies[1]) and policies[0] == policies[1]
     assert outcomes[1].at_bound.mean() > outcomes[0].at_bound.mean() + 0.5
+
+
+def test_each_slot_plays_the_first_episode_that_env_step_plays_from_the_same_keys():
+    """`run_episodes` steps without the auto-reset that it never reads: its outcomes are
+    those of `env.step` (with the auto-reset) on the keys it draws, until each slot's
+    first episode ends."""
+    from uavdef_jax.baselines import get_policy
+
+    env, params = uavdef_jax.make()
+    policy, key = get_policy("intercept"), jax.random.key(6)
+    played = run_episodes(env, policy, params, key, EPISODES)
+
+    @jax.jit
+    def with_env_step(key):
+        reset_keys = jax.random.split(key, EPISODES + 1)
+        obs, state = jax.vmap(env.reset, (0, None))(reset_keys[1:], params)
+
+        def cycle(carry, _):
+            obs, state, key, outcome, length = carry
+            key, act_key, step_key = jax.random.split(key, 3)
+            action = jax.vmap(policy, (0, 0, None))(jax.random.split(act_key, EPISODES), obs,
+                                                    params)
+            obs, state, _, _, _, info = jax.vmap(env.step, (0, 0, 0, None))(
+                jax.random.split(step_key, EPISODES), state, action, params)
+            first = (outcome == 0) & (info["outcome"] != 0)
+            return (obs, state, key, jnp.where(first, info["outcome"], outcome),
+                    jnp.where(first, info["episode_length"], length)), None
+
+        zeros = jnp.zeros(EPISODES, jnp.int32)
+        start = (obs, state, reset_keys[0], zeros, zeros)
+        return jax.lax.scan(cycle, start, None, length=int(params.max_steps))[0][3:]
+
+    outcome, length = with_env_step(key)
+    np.testing.assert_array_equal(played.outcome, np.asarray(outcome))
+    np.testing.assert_array_equal(played.length, np.asarray(length))
+    assert len(set(played.length.tolist())) > 1  # episodes of different lengths

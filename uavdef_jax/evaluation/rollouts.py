@@ -74,7 +74,13 @@ def play_first_episodes(env: UAVDefenseEnv, act, params: EnvParams, key: jax.Arr
     reset_keys = jax.random.split(key, num_episodes + 1)
     obs, state = spread(jax.vmap(env.reset, (0, None))(reset_keys[1:], params))
     zeros = jnp.zeros(num_episodes, jnp.int32)
-    step = jax.vmap(env.step, (0, 0, 0, None))
+
+    def step(step_key, state, action):
+        """`env.step`'s cycle, on the same draws, without its auto-reset: an episode that
+        has ended is never read again (half the observation work, a smaller program)."""
+        return env.step_without_reset(state, action, sample_step_draws(step_key, params),
+                                      params)
+
     bound = jnp.stack([params.accel_tangential_max, params.accel_normal_max])
 
     def not_all_done(carry):
@@ -87,9 +93,8 @@ def play_first_episodes(env: UAVDefenseEnv, act, params: EnvParams, key: jax.Arr
         near_bound = jnp.abs(action) >= AT_BOUND * bound  # [E, N, 2]
         at_bound = at_bound + jnp.where(done[:, None], 0,
                                         jnp.sum(near_bound, axis=1, dtype=jnp.int32))
-        obs, state, _, terminated, truncated, info = step(
-            jax.random.split(step_key, num_episodes), state, action, params
-        )
+        obs, state, _, terminated, truncated, info = jax.vmap(step)(
+            jax.random.split(step_key, num_episodes), state, action)
         obs, state = spread((obs, state))
         ends_now = (terminated | truncated) & ~done
         outcome = jnp.where(ends_now, info["outcome"], outcome)
