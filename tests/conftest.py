@@ -11,6 +11,14 @@ each pytest run (`JAX_COMPILATION_CACHE_DIR`, set before the workers start)
 and removed at its end, so no run reuses another's compiles. The finished tiny
 runs that tests share (`tiny_runs.shared_run`) live in a second such directory.
 
+Every test process compiles with XLA's LLVM optimisation off
+(`--xla_backend_optimization_level=0`, added to `XLA_FLAGS` before JAX starts): the
+suite's programs are tiny, so compiling is most of their time, and this cuts it by
+about a third. Its floats may differ from the default compile's in the last bits
+(so a near-tie may break the other way), and every exact comparison within the suite
+is between programs compiled the same way. One path is compiled exactly as users compile
+it: the quickstart notebook (`default_compile`), which trains, exports and evaluates.
+
 The slowest modules are handed to the workers first (`SLOW_MODULES`; the
 Makefile's `--no-loadscope-reorder` keeps that order), so that no worker is left
 with one of them while the other idles at the end.
@@ -22,7 +30,12 @@ import os
 import shutil
 import tempfile
 
-import jax
+# Before JAX starts its backend, which reads XLA_FLAGS once.
+FAST_COMPILE_FLAG = "--xla_backend_optimization_level=0"
+if FAST_COMPILE_FLAG not in os.environ.get("XLA_FLAGS", ""):
+    os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {FAST_COMPILE_FLAG}".strip()
+
+import jax  # noqa: E402
 
 jax.config.update("jax_num_cpu_devices", 2)
 
@@ -86,6 +99,13 @@ def batched(env_and_params):
     reset = jax.jit(jax.vmap(env.reset, in_axes=(0, None)))
     step = jax.jit(jax.vmap(env.step, in_axes=(0, 0, 0, None)))
     return reset, step
+
+
+@pytest.fixture
+def default_compile(monkeypatch):
+    """Subprocesses started by the test compile with XLA's default flags (the user's)."""
+    flags = os.environ["XLA_FLAGS"].replace(FAST_COMPILE_FLAG, "").strip()
+    monkeypatch.setenv("XLA_FLAGS", flags)
 
 
 @pytest.fixture

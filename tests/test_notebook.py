@@ -35,7 +35,9 @@ def test_the_notebook_is_committed_without_outputs():
 
 
 @pytest.mark.slow
-def test_the_notebook_runs_top_to_bottom(tmp_path, monkeypatch):
+def test_the_notebook_runs_top_to_bottom(tmp_path, monkeypatch, default_compile):
+    """The one test whose programs compile as a user's do (conftest.py): the kernel runs
+    without the suite's fast-compile flag."""
     pretrained = export_policy(shared_run("single"), tmp_path / "default-5uav")
     out = tmp_path / "notebook"
     assert not any(" " in override for override in TINY)

@@ -50,6 +50,26 @@ def _assert_states_close(jax_state, ref_state: RefState, params, where: str):
         )
 
 
+def _near_tie_rows(uav_pos, num_neighbours, relative=1e-6):
+    """[B, N] True for a UAV whose neighbour order a float's last bits decide: two of
+    its num_neighbours + 1 nearest other UAVs within `relative` of each other."""
+    n = uav_pos.shape[1]
+    distance = np.linalg.norm(uav_pos[:, :, None] - uav_pos[:, None], axis=-1)
+    distance[:, np.arange(n), np.arange(n)] = np.inf
+    nearest = np.sort(distance, axis=-1)[..., :num_neighbours + 1]
+    with np.errstate(invalid="ignore"):  # inf - inf where a swarm has fewer UAVs
+        return np.any(np.diff(nearest, axis=-1) <= relative * nearest[..., 1:], axis=-1)
+
+
+def _assert_observations_close(actual, desired, tied, what):
+    """Rows [B, N, F] agree within TOL, except rows of near-tied UAVs (`tied` [B, N]);
+    returns how many of those differ."""
+    actual = np.asarray(actual)
+    differs = np.any(np.abs(actual - desired) > TOL, axis=-1)
+    np.testing.assert_allclose(actual[~tied], desired[~tied], atol=TOL, err_msg=what)
+    return int(np.sum(differs & tied))
+
+
 def _actions(key, num_envs, num_uavs, step):
     """Random actions beyond the bounds (clipping), hard turns (crashes), some NaN rows."""
     key_uniform, key_nan = jax.random.split(key)
@@ -67,9 +87,11 @@ def run_side_by_side(params, num_envs, num_steps, seed=0, key_impl="threefry2x32
 
     The draws come from keys of `key_impl` (any JAX PRNG impl); both sides consume them.
 
-    Thresholded booleans (fired, kills, crashed) and neighbour orders must match
-    exactly: float32 vs float64 differences could flip one only within ~1e-6 of a
-    threshold, which these seeds never reach.
+    Thresholded booleans (fired, kills, crashed) must match exactly: float32 vs float64
+    differences could flip one only within ~1e-6 of a threshold, which these seeds
+    never reach. Neighbour orders must match too, except for a UAV with two neighbours
+    at distances within 1e-6 of each other, whose order the last bit of a float decides
+    (a handful of rows in the whole comparison; `_assert_observations_close`).
 
     Returns the outcome codes seen, [num_steps, num_envs].
     """
@@ -89,7 +111,7 @@ def run_side_by_side(params, num_envs, num_steps, seed=0, key_impl="threefry2x32
     _assert_states_close(state, ref_state, params, "after reset")
     np.testing.assert_allclose(np.asarray(jax_observe(state, params)), ref_obs, atol=TOL)
 
-    outcomes = []
+    outcomes, excused = [], 0
     for t in range(num_steps):
         key, draw_key, action_key = jax.random.split(key, 3)
         draws = step_draws(jax.random.split(draw_key, num_envs), params)
@@ -102,11 +124,12 @@ def run_side_by_side(params, num_envs, num_steps, seed=0, key_impl="threefry2x32
         )
         where = f"at step {t}"
         _assert_states_close(next_state, r_state, params, where)
-        np.testing.assert_allclose(np.asarray(obs), r_obs, atol=TOL, err_msg=f"obs {where}")
-        np.testing.assert_allclose(
-            np.asarray(info["final_observation"]), r_info["final_observation"], atol=TOL,
-            err_msg=f"final_observation {where}",
-        )
+        tied = _near_tie_rows(r_state.uav_pos, params.num_neighbours)
+        excused += _assert_observations_close(obs, r_obs, tied, f"obs {where}")
+        reset = np.asarray(terminated | truncated)[:, None]  # their final obs: another state
+        excused += _assert_observations_close(info["final_observation"],
+                                              r_info["final_observation"], tied & ~reset,
+                                              f"final_observation {where}")
         np.testing.assert_allclose(np.asarray(reward) / params.kill_reward,
                                    r_reward / params.kill_reward, atol=TOL,
                                    err_msg=f"reward {where}")
@@ -118,6 +141,8 @@ def run_side_by_side(params, num_envs, num_steps, seed=0, key_impl="threefry2x32
                                           err_msg=f"info[{name!r}] {where}")
         outcomes.append(np.asarray(info["outcome"]))
         state = next_state
+    rows = 2 * num_steps * num_envs * params.num_uavs
+    assert excused <= max(2, rows // 10_000), f"{excused} of {rows} rows differ at near-ties"
     return np.stack(outcomes)
 
 

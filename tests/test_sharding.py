@@ -18,6 +18,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from conftest import FAST_COMPILE_FLAG
 from jax.sharding import PartitionSpec as P
 
 from uavdef_jax import train
@@ -185,7 +186,7 @@ def _train_in_two_processes(run_dir: Path, extra: list[str]) -> None:
         environment = {**os.environ, "JAX_COORDINATOR_ADDRESS": f"127.0.0.1:{port}",
                        "JAX_NUM_PROCESSES": "2", "JAX_PROCESS_ID": str(process_id),
                        "JAX_NUM_CPU_DEVICES": "1", "JAX_PLATFORMS": "cpu"}
-        environment.pop("XLA_FLAGS", None)
+        environment["XLA_FLAGS"] = FAST_COMPILE_FLAG  # as this process: the same floats
         logs.append(run_dir.parent / f"process_{process_id}.log")
         with logs[-1].open("w") as log:
             processes.append(subprocess.Popen(
