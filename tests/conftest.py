@@ -11,13 +11,15 @@ each pytest run (`JAX_COMPILATION_CACHE_DIR`, set before the workers start)
 and removed at its end, so no run reuses another's compiles. The finished tiny
 runs that tests share (`tiny_runs.shared_run`) live in a second such directory.
 
-Every test process compiles with XLA's LLVM optimisation off
-(`--xla_backend_optimization_level=0`, added to `XLA_FLAGS` before JAX starts): the
-suite's programs are tiny, so compiling is most of their time, and this cuts it by
-about a third. Its floats may differ from the default compile's in the last bits
-(so a near-tie may break the other way), and every exact comparison within the suite
-is between programs compiled the same way. One path is compiled exactly as users compile
-it: the quickstart notebook (`default_compile`), which trains, exports and evaluates.
+Every test process compiles with XLA's LLVM optimisation off and with its older
+elemental fusion emitters (`FAST_COMPILE_FLAGS`, added to `XLA_FLAGS` before JAX
+starts): the suite's programs are tiny, so compiling is most of their time, and these
+flags compile the canonical training chunk in about 2 s instead of 8. Its floats may
+differ from the default compile's in the last bits (so a near-tie may break the other
+way), and every exact comparison within the suite is between programs compiled the
+same way. Two tests compile exactly as users do, in subprocesses without these flags:
+the quickstart notebook (`default_compile`: it trains, exports and evaluates) and the
+two-process distributed resume, whose exact match with one process holds there.
 
 The slowest modules are handed to the workers first (`SLOW_MODULES`; the
 Makefile's `--no-loadscope-reorder` keeps that order), so that no worker is left
@@ -31,9 +33,9 @@ import shutil
 import tempfile
 
 # Before JAX starts its backend, which reads XLA_FLAGS once.
-FAST_COMPILE_FLAG = "--xla_backend_optimization_level=0"
-if FAST_COMPILE_FLAG not in os.environ.get("XLA_FLAGS", ""):
-    os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {FAST_COMPILE_FLAG}".strip()
+FAST_COMPILE_FLAGS = "--xla_backend_optimization_level=0 --xla_cpu_use_fusion_emitters=false"
+if FAST_COMPILE_FLAGS not in os.environ.get("XLA_FLAGS", ""):
+    os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {FAST_COMPILE_FLAGS}".strip()
 
 import jax  # noqa: E402
 
@@ -103,8 +105,8 @@ def batched(env_and_params):
 
 @pytest.fixture
 def default_compile(monkeypatch):
-    """Subprocesses started by the test compile with XLA's default flags (the user's)."""
-    flags = os.environ["XLA_FLAGS"].replace(FAST_COMPILE_FLAG, "").strip()
+    """Subprocesses started by the test compile with the user's XLA flags, not the suite's."""
+    flags = os.environ["XLA_FLAGS"].replace(FAST_COMPILE_FLAGS, "").strip()
     monkeypatch.setenv("XLA_FLAGS", flags)
 
 

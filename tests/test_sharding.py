@@ -18,7 +18,6 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from conftest import FAST_COMPILE_FLAG
 from jax.sharding import PartitionSpec as P
 
 from uavdef_jax import train
@@ -186,7 +185,7 @@ def _train_in_two_processes(run_dir: Path, extra: list[str]) -> None:
         environment = {**os.environ, "JAX_COORDINATOR_ADDRESS": f"127.0.0.1:{port}",
                        "JAX_NUM_PROCESSES": "2", "JAX_PROCESS_ID": str(process_id),
                        "JAX_NUM_CPU_DEVICES": "1", "JAX_PLATFORMS": "cpu"}
-        environment["XLA_FLAGS"] = FAST_COMPILE_FLAG  # as this process: the same floats
+        environment.pop("XLA_FLAGS", None)  # XLA's default compile, as one_process's
         logs.append(run_dir.parent / f"process_{process_id}.log")
         with logs[-1].open("w") as log:
             processes.append(subprocess.Popen(
@@ -202,15 +201,24 @@ def _train_in_two_processes(run_dir: Path, extra: list[str]) -> None:
 
 
 @pytest.mark.slow
-def test_two_processes_resume_checkpoint_and_match_one_process(two_device_seeds, tmp_path):
-    """Two processes of one device each resume seed 0 of the one-process two-device run
+def test_two_processes_resume_checkpoint_and_match_one_process(tmp_path):
+    """Two processes of one device each resume seed 0 of a one-process two-device run
     from its chunk-2 checkpoint (as if killed there): they train chunks 3 and 4 with the
-    one-process metrics and write a chunk-4 checkpoint holding the one-process arrays."""
+    one-process metrics and write a chunk-4 checkpoint holding the one-process arrays.
+
+    All three processes compile with XLA's default flags: there the all-reduce across
+    processes rounds as the one within a process does, and the metrics match exactly;
+    the suite's fast compile (conftest.py) rounds them apart in the last bits."""
     from uavdef_jax.config import load_config
     from uavdef_jax.training import checkpoint as ckpt
     from uavdef_jax.training.runner import initial_state, make_trainer
 
-    one_process = two_device_seeds / "seed_0"
+    seeds = tmp_path / "one_process"
+    environment = {**os.environ, "JAX_NUM_CPU_DEVICES": "2", "JAX_PLATFORMS": "cpu"}
+    environment.pop("XLA_FLAGS", None)
+    subprocess.run([sys.executable, str(ROOT / "train.py"), *TINY_CLI, "--run-dir", str(seeds),
+                    "--seeds", "0", "1"], env=environment, check=True, capture_output=True)
+    one_process = seeds / "seed_0"
     run_dir = Path(shutil.copytree(one_process, tmp_path / "distributed"))
     shutil.rmtree(run_dir / "checkpoints" / "4")
     _train_in_two_processes(run_dir, ["--resume"])
