@@ -119,9 +119,87 @@ def test_partial_or_missing_checkpoints_give_clear_errors(finished_run, tmp_path
     assert train.main(_tiny(run_dir) + ["--resume"]) == 2
     err = capsys.readouterr().err
     assert "partial" in err and "state" in err
-    shutil.rmtree(run_dir / "checkpoints")  # as if killed before the first checkpoint
+    shutil.rmtree(run_dir / "checkpoints")  # 4 rows: checkpoint 2 had been written
+    assert train.main(_tiny(run_dir) + ["--resume"]) == 2
+    assert "expected checkpoint 2 (or a later one)" in capsys.readouterr().err
+    lines = (run_dir / "metrics.csv").read_text().splitlines(keepends=True)
+    (run_dir / "metrics.csv").write_text("".join(lines[:3]))  # killed writing checkpoint 2
     assert train.main(_tiny(run_dir) + ["--resume"]) == 0
     assert _learning_columns(_rows(run_dir)) == _learning_columns(_rows(finished_run))
+
+
+def _lose_checkpoints(run_dir, how):
+    """`run_dir`'s checkpoints gone as `how` leaves them."""
+    checkpoints = run_dir / "checkpoints"
+    shutil.rmtree(checkpoints)
+    if how == "empty dir":  # a disk that is not mounted
+        checkpoints.mkdir()
+    elif how == "dangling symlink":
+        checkpoints.symlink_to(run_dir / "nowhere")
+    elif how == "looping symlink":
+        checkpoints.symlink_to(checkpoints)
+
+
+@pytest.mark.parametrize("how", ["deleted", "empty dir", "dangling symlink", "looping symlink"])
+def test_resume_refuses_when_the_checkpoints_metrics_record_are_gone(
+        finished_run, tmp_path, capsys, monkeypatch, how):
+    """metrics.csv records 4 chunks, so checkpoint 2 at least was complete: a resume
+    refuses before it builds anything, and leaves metrics.csv and config.yaml as they were."""
+    from uavdef_jax.training import runner
+
+    run_dir = copy_run(finished_run, tmp_path / "run")
+    _lose_checkpoints(run_dir, how)
+    before = {name: (run_dir / name).read_bytes() for name in ("metrics.csv", "config.yaml")}
+    monkeypatch.setattr(runner, "make_trainer", _never_called)
+    assert train.main(_tiny(run_dir) + ["--resume"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 2 and "train.py: warning:" in err  # the budget warning
+    assert (f"train.py: error: --resume: '{run_dir / 'metrics.csv'}' records 4 chunks but "
+            f"'{run_dir / 'checkpoints'}' holds no complete checkpoint; expected checkpoint 2 "
+            f"(or a later one). Nothing was changed") in err
+    assert {name: (run_dir / name).read_bytes() for name in before} == before
+    assert (run_dir / "checkpoints").is_symlink() == how.endswith("symlink")
+
+
+def _never_called(*args, **kwargs):
+    raise AssertionError("the run built a trainer")
+
+
+LOCK_HOLDER = ("import fcntl, os, sys, time; lock = open(sys.argv[1], 'w'); "
+               "fcntl.flock(lock, fcntl.LOCK_EX); lock.write(str(os.getpid())); lock.flush(); "
+               "print('locked', flush=True); time.sleep(120)")
+
+
+def test_a_second_process_in_the_run_dir_is_refused_naming_the_first(
+        finished_run, tmp_path, capsys, monkeypatch):
+    """Another process holds the run dir's lock: train.py (single seed, --seeds) refuses
+    at once, naming its process id, before it builds anything. Once that process is
+    killed, its lock file left behind no longer blocks."""
+    from uavdef_jax.training import runner
+
+    run_dir = copy_run(finished_run, tmp_path / "run")
+    seeds = tmp_path / "seeds"
+    seeds.mkdir()
+    holders = [subprocess.Popen([sys.executable, "-c", LOCK_HOLDER, str(path / ".lock")],
+                                stdout=subprocess.PIPE, text=True) for path in (run_dir, seeds)]
+    try:
+        assert all(holder.stdout.readline() == "locked\n" for holder in holders)
+        make_trainer = runner.make_trainer
+        monkeypatch.setattr(runner, "make_trainer", _never_called)
+        for path, holder, extra in ((run_dir, holders[0], []),
+                                    (seeds, holders[1], ["--seeds", "0", "1"])):
+            assert train.main(_tiny(path) + extra + ["--resume"]) == 2
+            assert (f"train.py: error: run dir '{path}' is in use by process {holder.pid} "
+                    f"(it holds '{path / '.lock'}'); wait for it to end") in \
+                capsys.readouterr().err
+    finally:
+        for holder in holders:
+            holder.kill()
+            holder.wait()
+    monkeypatch.setattr(runner, "make_trainer", make_trainer)
+    assert (run_dir / ".lock").read_text() == str(holders[0].pid)  # stale: nobody holds it
+    assert train.main(_tiny(run_dir) + ["--resume"]) == 0
+    assert not (run_dir / ".lock").exists()
 
 
 def test_corrupt_checkpoint_data_gives_a_clear_error(finished_run, tmp_path, capsys):

@@ -20,6 +20,7 @@ from flax.core import FrozenDict
 
 from uavdef_jax.env.environment import make_params
 from uavdef_jax.env.params import EnvParams
+from uavdef_jax.files import write_text_atomically
 
 
 class ConfigError(ValueError):
@@ -630,8 +631,6 @@ def load_config(path: str | Path, overrides: Sequence[str] = ()) -> Config:
 
 def save_config(config: Config, path: str | Path) -> None:
     """Write the resolved config as YAML (readable by `load_config`), atomically: a
-    process killed while writing leaves the old file or none, never half a file."""
-    path = Path(path)
-    partial = path.with_name(f".{path.name}.partial")
-    partial.write_text(yaml.safe_dump(config_to_dict(config), sort_keys=False))
-    partial.replace(path)
+    process killed while writing leaves the old file or none, never half a file, and
+    the file is fsynced (`uavdef_jax.files.write_text_atomically`)."""
+    write_text_atomically(path, yaml.safe_dump(config_to_dict(config), sort_keys=False))

@@ -12,11 +12,19 @@ an evaluation (`uavdef_jax.evaluate`) adds `eval.json` (EVAL_FILE), `eval_<N>uav
 is a dir of single-seed run dirs `seed_<seed>/` (`seed_run_dir`, `seed_dirs`) with
 `sweep_eval.json` (SWEEP_EVAL_FILE) beside them. A policy dir written by
 `uavdef_jax.export` holds `config.yaml`, `metrics.csv` and `policy/` (POLICY_DIR).
+
+While a command trains into a dir it holds the dir's lock, `<dir>/.lock` (LOCK_FILE,
+`lock_run_dir`): a second command on the same dir is refused with the first one's
+process id.
 """
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
+import os
 import re
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 from uavdef_jax.config import Config, computation_dict, config_differences, load_config
@@ -31,6 +39,7 @@ POLICY_DIR = "policy"  # in a policy dir (`uavdef_jax.export`): the actor's orba
 SWEEP_EVAL_FILE = "sweep_eval.json"
 SEED_DIR_PREFIX = "seed_"
 WRITE_PROBE = ".write-test"
+LOCK_FILE = ".lock"  # holds the process id of the command training into the dir
 _SEED_DIR = re.compile(rf"{SEED_DIR_PREFIX}(\d+)")
 
 
@@ -48,6 +57,31 @@ def eval_copy_file(num_uavs: int) -> str:
     return f"eval_{num_uavs}uav.json"
 
 
+def _checked(test: Callable[[Path], bool], path: Path) -> bool:
+    """`test(path)` (`Path.exists`, `is_dir`, `is_file`), with the `OSError` of a path the
+    OS refuses (a name too long, ENAMETOOLONG) as `RunDirError` naming the path."""
+    try:
+        return test(path)
+    except OSError as error:
+        raise RunDirError(f"cannot use the path {str(path)!r}: "
+                          f"{error.strerror or error}") from None
+
+
+def path_exists(path: Path) -> bool:
+    """`path.exists()`; RunDirError naming the path where the OS refuses it."""
+    return _checked(Path.exists, path)
+
+
+def path_is_dir(path: Path) -> bool:
+    """`path.is_dir()`; RunDirError naming the path where the OS refuses it."""
+    return _checked(Path.is_dir, path)
+
+
+def path_is_file(path: Path) -> bool:
+    """`path.is_file()`; RunDirError naming the path where the OS refuses it."""
+    return _checked(Path.is_file, path)
+
+
 def prepare_run_dir(run_dir: Path, config: Config, resume: bool) -> None:
     """Check that `run_dir` can take a run of `config`: empty of runs, or with `resume`
     holding a run of the same computation.
@@ -56,7 +90,7 @@ def prepare_run_dir(run_dir: Path, config: Config, resume: bool) -> None:
     """
     config_path = run_dir / CONFIG_FILE
     if resume:
-        if not config_path.exists():
+        if not path_exists(config_path):
             raise RunDirError(f"--resume: {str(run_dir)!r} holds no run ({CONFIG_FILE} missing)")
         saved, wanted = computation_dict(load_config(config_path)), computation_dict(config)
         if saved != wanted:
@@ -64,8 +98,7 @@ def prepare_run_dir(run_dir: Path, config: Config, resume: bool) -> None:
                               f"{str(config_path)!r} ({config_differences(saved, wanted)}); "
                               f"resume with the same config")
         return
-    if config_path.exists() or (run_dir / METRICS_FILE).exists() or (
-            run_dir / CHECKPOINT_DIR).exists():
+    if any(path_exists(run_dir / name) for name in (CONFIG_FILE, METRICS_FILE, CHECKPOINT_DIR)):
         raise RunDirError(f"{str(run_dir)!r} already holds a run; pass --resume to continue "
                           f"it or choose another --run-dir (nothing was overwritten)")
 
@@ -89,9 +122,9 @@ def load_run_config(run_dir: Path) -> Config:
         RunDirError: the run dir or its config file does not exist.
         ConfigError: the config file is invalid.
     """
-    if not run_dir.is_dir():
+    if not path_is_dir(run_dir):
         raise RunDirError(f"run dir {str(run_dir)!r} does not exist")
-    if not (run_dir / CONFIG_FILE).is_file():
+    if not path_is_file(run_dir / CONFIG_FILE):
         raise RunDirError(f"run dir {str(run_dir)!r} holds no run ({CONFIG_FILE} missing)")
     return load_config(run_dir / CONFIG_FILE)
 
@@ -99,7 +132,7 @@ def load_run_config(run_dir: Path) -> Config:
 def is_policy_dir(path: str | Path) -> bool:
     """Whether `path` looks like a policy dir written by `uavdef_jax.export`."""
     path = Path(path)
-    return (path / CONFIG_FILE).is_file() and (path / POLICY_DIR).is_dir()
+    return path_is_file(path / CONFIG_FILE) and path_is_dir(path / POLICY_DIR)
 
 
 def seed_run_dir(run_dir: Path, seed: int) -> Path:
@@ -112,7 +145,7 @@ def seed_dirs(run_dir: Path) -> dict[int, Path]:
 
     Raises RunDirError if `run_dir` does not exist or holds none.
     """
-    if not run_dir.is_dir():
+    if not path_is_dir(run_dir):
         raise RunDirError(f"run dir {str(run_dir)!r} does not exist")
     found = {int(match.group(1)): path for path in run_dir.iterdir()
              if path.is_dir() and (match := _SEED_DIR.fullmatch(path.name))}
@@ -120,3 +153,75 @@ def seed_dirs(run_dir: Path) -> dict[int, Path]:
         raise RunDirError(f"run dir {str(run_dir)!r} holds no {SEED_DIR_PREFIX}<seed> run "
                           f"dirs; train them with train.py --seeds ...")
     return dict(sorted(found.items()))
+
+
+def _lock_holder(lock: Path) -> str:
+    """Who holds `lock`: ``process <pid>`` from the file, or ``another process``."""
+    try:
+        pid = lock.read_text().strip()
+    except OSError:
+        pid = ""
+    return f"process {pid}" if pid.isdigit() else "another process"
+
+
+def _open_lock(directory: Path) -> int:
+    """A descriptor of `<directory>/.lock` on which this process holds the lock.
+
+    RunDirError (naming the holder's process id) if another process holds it. A
+    holder that ends removes the file, so the lock taken is checked to still be
+    the file's; a file whose holder was killed is taken over (the kernel released
+    its lock).
+    """
+    lock = directory / LOCK_FILE
+    while True:
+        descriptor = os.open(lock, os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            fcntl.flock(descriptor, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            os.close(descriptor)
+            raise RunDirError(
+                f"run dir {str(directory)!r} is in use by {_lock_holder(lock)} (it holds "
+                f"{str(lock)!r}); wait for it to end, or choose another --run-dir "
+                f"(nothing was changed)") from None
+        try:
+            if os.stat(lock).st_ino == os.fstat(descriptor).st_ino:
+                return descriptor
+        except FileNotFoundError:
+            pass
+        os.close(descriptor)  # the holder removed the file as we opened it: again
+
+
+def _write_pid(descriptor: int) -> None:
+    """This process's id into the lock file, if the disk takes it (on a full disk the
+    lock holds all the same; a refused process then names no id)."""
+    with contextlib.suppress(OSError):
+        os.ftruncate(descriptor, 0)
+        os.write(descriptor, str(os.getpid()).encode())
+
+
+@contextlib.contextmanager
+def lock_run_dir(directory: Path) -> Iterator[None]:
+    """Hold `directory`'s lock (made if missing) while the block runs.
+
+    Raises RunDirError at once if another process holds it, RunWriteError if the
+    dir cannot be made. The kernel releases the lock of a killed process; on exit
+    the lock file is removed, and so is the dir if this call made it and nothing
+    else was written there.
+    """
+    made = not path_exists(directory)
+    try:
+        directory.mkdir(parents=True, exist_ok=True)
+        descriptor = _open_lock(directory)
+    except OSError as error:
+        raise RunWriteError(f"cannot write to run dir {str(directory)!r}: "
+                            f"{error.strerror or error} (nothing was written)") from None
+    try:
+        _write_pid(descriptor)
+        yield
+    finally:
+        with contextlib.suppress(OSError):
+            (directory / LOCK_FILE).unlink()
+        os.close(descriptor)
+        if made:
+            with contextlib.suppress(OSError):
+                directory.rmdir()  # only if empty

@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 from typing import Any
+
+from uavdef_jax.files import write_json_atomically
+from uavdef_jax.rundir import RunWriteError
 
 
 def positive_int(text: str) -> int:
@@ -33,8 +35,16 @@ def format_summary(policy: str, summary: dict) -> str:
 
 
 def write_json(path: str | Path, data: Any) -> Path:
-    """Write `data` as indented JSON, creating the parent directories."""
+    """Write `data` as indented JSON, creating the parent directories, atomically
+    (`write_json_atomically`: a kill or a full disk leaves the previous file).
+
+    Raises RunWriteError naming the path and the OS's reason if it cannot be written.
+    """
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(data, indent=2))
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        write_json_atomically(path, data)
+    except OSError as error:
+        raise RunWriteError(f"cannot write {str(path)!r}: {error.strerror or error} (the "
+                            f"previous file, if any, is as it was)") from None
     return path

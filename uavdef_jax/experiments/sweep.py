@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import io
 import itertools
 import json
 import math
@@ -55,11 +56,22 @@ from uavdef_jax.config import (
 )
 from uavdef_jax.evaluation.report import write_json
 from uavdef_jax.evaluation.sweep_eval import evaluate_sweep
-from uavdef_jax.rundir import CONFIG_FILE, RunDirError, seed_run_dir
+from uavdef_jax.files import write_text_atomically
+from uavdef_jax.rundir import (
+    CONFIG_FILE,
+    LOCK_FILE,
+    RunDirError,
+    RunWriteError,
+    lock_run_dir,
+    path_exists,
+    path_is_dir,
+    seed_run_dir,
+)
 from uavdef_jax.training.checkpoint import latest_checkpoint, read_meta
 from uavdef_jax.training.program import make_trainer
 from uavdef_jax.training.runner import (
     Member,
+    check_devices,
     check_disk,
     checkpoint_bytes,
     chunk_sizes,
@@ -290,17 +302,27 @@ def _finished(member: Member) -> bool:
     return path is not None and read_meta(path).get("chunks") == len(chunk_sizes(member.config))
 
 
+def _saved_spec(path: Path) -> Any:
+    """The sweep.json a sweep saved; RunDirError if it cannot be read or is not JSON."""
+    try:
+        return json.loads(path.read_text())
+    except (OSError, ValueError) as error:
+        reason = error.strerror if isinstance(error, OSError) else f"not JSON ({error})"
+        raise RunDirError(f"--resume: cannot read the sweep saved in {str(path)!r}: "
+                          f"{reason}") from None
+
+
 def _check_spec(out: Path, sweep: Sweep, resume: bool) -> None:
     path = out / SPEC_FILE
     if not resume:
-        if out.exists() and any(out.iterdir()):
+        if path_is_dir(out) and any(p.name != LOCK_FILE for p in out.iterdir()):
             raise RunDirError(f"{str(out)!r} already holds files; pass --resume to continue "
                               f"the sweep or choose another --run-dir (nothing was overwritten)")
         write_json(path, sweep.to_json())
         return
-    if not path.exists():
+    if not path_exists(path):
         raise RunDirError(f"--resume: {str(out)!r} holds no sweep ({SPEC_FILE} missing)")
-    if json.loads(path.read_text()) != sweep.to_json():
+    if _saved_spec(path) != sweep.to_json():
         raise RunDirError(f"--resume: the sweep differs from the one saved in {str(path)!r}; "
                           f"resume with the same sweep file, overrides and seeds")
 
@@ -311,10 +333,20 @@ def train_sweep(sweep: Sweep, out: str | Path, resume: bool = False,
 
     With `resume`, finished groups are skipped and the others continue from
     their latest checkpoints (a group never started starts). Before anything is
-    written it checks that the disk can hold every member's checkpoints.
+    written it checks the devices and that the disk can hold every member's
+    checkpoints. It holds the lock of `out` (`lock_run_dir`) while it trains.
     """
     out = Path(out)
     groups = group_members(sweep.members(out))
+    for group in groups:
+        check_devices(group[0].config)
+    with lock_run_dir(out):
+        return _train_groups(sweep, out, groups, resume, progress)
+
+
+def _train_groups(sweep: Sweep, out: Path, groups: list[list[Member]], resume: bool,
+                  progress: bool) -> list[dict[str, Any]]:
+    """`train_sweep` once `out` is locked: the disk check, sweep.json, then each group."""
     plan = disk_plan([member for group in groups for member in group],
                      [checkpoint_bytes(make_trainer(group[0].config))
                       for group in groups for _ in group])
@@ -326,7 +358,7 @@ def train_sweep(sweep: Sweep, out: str | Path, resume: bool = False,
     for index, group in enumerate(groups):
         if all(_finished(member) for member in group):
             continue
-        started = [(member.run_dir / CONFIG_FILE).exists() for member in group]
+        started = [path_exists(member.run_dir / CONFIG_FILE) for member in group]
         if any(started) and not all(started):
             missing = [str(m.run_dir) for m, s in zip(group, started, strict=True) if not s]
             raise RunDirError(f"--resume: group {index} is only partly started ({missing} "
@@ -344,9 +376,19 @@ def summarize_sweep(sweep: Sweep, out: str | Path, seed: int = 0) -> list[dict[s
     Each seed's best greedy policy plays `sweep.eval_episodes` episodes (the same
     for every variant, drawn from `seed`) at the variants' swarm size, and the
     intercept heuristic plays them once. Writes `summary.csv` (one row per
-    variant, best first), `summary.json` (with the heuristic) and `summary.png`.
+    variant, best first), `summary.json` (with the heuristic) and `summary.png`,
+    holding the lock of `out` (`lock_run_dir`).
     """
     out = Path(out)
+    with lock_run_dir(out):
+        rows, heuristic = _evaluate_variants(sweep, out, seed)
+        write_summary(out, sweep, seed, rows, heuristic)
+    return rows
+
+
+def _evaluate_variants(sweep: Sweep, out: Path, seed: int
+                       ) -> tuple[list[dict[str, Any]], dict[str, Any] | None]:
+    """`summarize_sweep`'s ranked rows and the intercept heuristic's summary."""
     rows, heuristic = [], None
     for variant in sweep.variants:
         size = variant.config.env.num_uavs
@@ -373,21 +415,37 @@ def summarize_sweep(sweep: Sweep, out: str | Path, seed: int = 0) -> list[dict[s
     rows.sort(key=lambda row: -row["mean_success"])
     for rank, row in enumerate(rows, start=1):
         row["rank"] = rank
-    columns = ["rank", *rows[0]] if rows else ["rank"]
-    columns = list(dict.fromkeys(columns))
-    with open(out / SUMMARY_CSV, "w", newline="") as handle:
-        writer = csv.DictWriter(handle, fieldnames=columns)
-        writer.writeheader()
-        writer.writerows(rows)
+    return rows, heuristic
+
+
+def write_summary(out: Path, sweep: Sweep, seed: int, rows: Sequence[Mapping[str, Any]],
+                  heuristic: Mapping[str, Any] | None) -> None:
+    """Write summary.csv and summary.json atomically (a kill or a full disk leaves the
+    previous ones), then summary.png; RunWriteError naming the file that failed."""
+    columns = list(dict.fromkeys(["rank", *rows[0]] if rows else ["rank"]))
+    table = io.StringIO()
+    writer = csv.DictWriter(table, fieldnames=columns)
+    writer.writeheader()
+    writer.writerows(rows)
+    _write_summary_file(out / SUMMARY_CSV, lambda path: write_text_atomically(
+        path, table.getvalue()))
     write_json(out / SUMMARY_JSON, {"sweep": sweep.name, "seeds": list(sweep.seeds),
                                     "episodes_per_seed": sweep.eval_episodes,
                                     "episode_seed": seed, "intercept": heuristic,
-                                    "variants": rows})
+                                    "variants": list(rows)})
     from uavdef_jax.viz.curves import save_figure  # matplotlib, only when a summary is drawn
     from uavdef_jax.viz.results import plot_sweep_summary
 
-    save_figure(plot_sweep_summary(rows, heuristic), out / SUMMARY_FIGURE)
-    return rows
+    _write_summary_file(out / SUMMARY_FIGURE, lambda path: save_figure(
+        plot_sweep_summary(rows, heuristic), path))
+
+
+def _write_summary_file(path: Path, write) -> None:
+    """`write(path)`, its `OSError` as RunWriteError naming `path` and the reason."""
+    try:
+        write(path)
+    except OSError as error:
+        raise RunWriteError(f"cannot write {str(path)!r}: {error.strerror or error}") from None
 
 
 def format_summary_table(rows: Sequence[Mapping[str, Any]]) -> str:

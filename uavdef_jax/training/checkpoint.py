@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import json
 import shutil
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -27,11 +28,15 @@ import numpy as np
 import orbax.checkpoint as ocp
 
 from uavdef_jax.config import Config, computation_dict, config_differences
-from uavdef_jax.rundir import BEST_POLICY_DIR, CHECKPOINT_DIR
+from uavdef_jax.rundir import BEST_POLICY_DIR, CHECKPOINT_DIR, path_is_dir
 
 BEST = "best"  # `--checkpoint best`: the policy with the highest greedy success so far
 TEMPORARY_SUFFIX = ".orbax-checkpoint-tmp"  # how orbax names a checkpoint being written
 ERROR_CHARS = 400  # orbax and TensorStore errors run to pages; the user sees their start
+# The meta of a training checkpoint: what a resume reads, and of which JSON type.
+CONFIG_META = {"config": (Mapping,)}
+TRAINING_META = {"chunks": (int,), "wall_time_s": (int, float),
+                 "best_greedy_success": (int, float), **CONFIG_META}
 
 
 class CheckpointError(RuntimeError):
@@ -236,7 +241,7 @@ def prune_checkpoints(run_dir: Path, keep: int) -> None:
 def checkpoint_steps(run_dir: Path, subdir: str = CHECKPOINT_DIR) -> list[int]:
     """The chunks of a run's checkpoints, oldest first (saves that never finished are
     not among them)."""
-    if not (run_dir / subdir).is_dir():
+    if not path_is_dir(run_dir / subdir):
         return []
     with _manager(run_dir, create=False, subdir=subdir) as manager:
         return sorted(manager.all_steps())
@@ -283,20 +288,42 @@ def _require_items(path: Path, names: tuple[str, ...]) -> None:
 
 
 def read_meta(path: Path) -> dict[str, Any]:
-    """The JSON metadata of a checkpoint."""
+    """The JSON metadata of a checkpoint: a JSON object, else `CheckpointError`."""
     _require_items(path, ("meta",))
     try:
-        return ocp.Checkpointer(ocp.JsonCheckpointHandler()).restore(path.absolute() / "meta")
+        meta = ocp.Checkpointer(ocp.JsonCheckpointHandler()).restore(path.absolute() / "meta")
     except Exception as error:  # orbax raises many kinds; all mean the same to the user
         raise CheckpointError(f"cannot read the metadata of checkpoint {str(path)!r} "
                               f"(corrupt or truncated): {_brief(error)}"
                               f"{_others_hint(path)}") from None
+    if not isinstance(meta, dict):
+        raise CheckpointError(f"the metadata of checkpoint {str(path)!r} is not a JSON object "
+                              f"(it holds a {type(meta).__name__}): it is corrupt or not a "
+                              f"checkpoint of this project{_others_hint(path)}")
+    return meta
 
 
-def check_compatible(path: Path, config: Config) -> dict[str, Any]:
-    """The checkpoint's metadata, after checking it was written with `config`."""
+def require_meta(path: Path, meta: Mapping[str, Any],
+                 fields: Mapping[str, Sequence[type]]) -> None:
+    """Raise `CheckpointError` naming the keys of `fields` that `meta` (checkpoint
+    `path`'s) lacks or holds with another JSON type (`TRAINING_META`: a resume's)."""
+    wrong = [f"{name} (missing)" if name not in meta else
+             f"{name}={meta[name]!r} (expected {' or '.join(t.__name__ for t in types)})"
+             for name, types in fields.items()
+             if name not in meta or isinstance(meta[name], bool)
+             or not isinstance(meta[name], tuple(types))]
+    if wrong:
+        raise CheckpointError(f"the metadata of checkpoint {str(path)!r} is incomplete: "
+                              f"{'; '.join(wrong)}{_others_hint(path)}")
+
+
+def check_compatible(path: Path, config: Config,
+                     fields: Mapping[str, Sequence[type]] = CONFIG_META) -> dict[str, Any]:
+    """The checkpoint's metadata, after checking that it holds `fields` (`require_meta`)
+    and was written with `config`."""
     meta = read_meta(path)
-    saved = computation_dict(meta.get("config") or {})
+    require_meta(path, meta, fields)
+    saved = computation_dict(meta["config"])
     expected = json.loads(json.dumps(computation_dict(config)))
     if saved != expected:
         differences = config_differences(saved, expected)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import io
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -12,6 +13,7 @@ import numpy as np
 
 from uavdef_jax.env.reward import OUTCOME_NAMES
 from uavdef_jax.evaluation.stats import GUIDANCE_NAMES
+from uavdef_jax.files import fsync_file, write_text_atomically
 
 # Columns that measure the machine, not the learning; they differ between equal runs.
 TIMING_COLUMNS = ("wall_time_s", "env_steps_per_s", "updates_per_s")
@@ -96,9 +98,10 @@ class MetricsLog:
     def truncate(self, num_rows: int) -> None:
         """Keep the header and the first `num_rows` rows (those a checkpoint covers).
 
-        The file is replaced atomically: a process killed meanwhile leaves the old one.
-        A row cut short by a kill while it was appended is among those dropped; with
-        no row to keep the file is removed (its header may be the one cut short).
+        The file is replaced atomically (`write_text_atomically`): a process killed
+        meanwhile leaves the old one. A row cut short by a kill while it was appended
+        is among those dropped; with no row to keep the file is removed (its header
+        may be the one cut short). An `OSError` leaves the file as it was.
         """
         if num_rows == 0:
             self.path.unlink(missing_ok=True)
@@ -108,21 +111,27 @@ class MetricsLog:
         if len(rows) < num_rows:
             raise ValueError(f"{self.path} has {len(rows)} rows but the checkpoint covers "
                              f"{num_rows}; the metrics file does not belong to this checkpoint")
-        partial = self.path.with_name(f".{self.path.name}.partial")
-        self._write(rows[:num_rows], "w", partial)
-        partial.replace(self.path)
+        text = io.StringIO()
+        self._write_rows(text, rows[:num_rows], header=True)
+        write_text_atomically(self.path, text.getvalue())
 
     def append(self, row: Mapping[str, float]) -> None:
         """Append one row (the first row fixes the columns)."""
-        if self.columns is None:
+        header = self.columns is None
+        if header:
             self.columns = list(row)
-            self._write([], "w")
-        self._write([row], "a")
-
-    def _write(self, rows, mode: str, path: Path | None = None) -> None:
-        with (path or self.path).open(mode, newline="") as file:
-            writer = csv.DictWriter(file, fieldnames=self.columns)
-            if mode == "w":
-                writer.writeheader()
-            writer.writerows(rows)
+        with self.path.open("w" if header else "a", newline="") as file:
+            self._write_rows(file, [row], header)
             file.flush()
+
+    def sync(self) -> None:
+        """Flush the file to the disk (fsync), so that a power loss cannot take back the
+        rows a checkpoint is about to cover; nothing to do before the first row."""
+        if self.columns is not None:
+            fsync_file(self.path)
+
+    def _write_rows(self, file, rows, header: bool) -> None:
+        writer = csv.DictWriter(file, fieldnames=self.columns)
+        if header:
+            writer.writeheader()
+        writer.writerows(rows)

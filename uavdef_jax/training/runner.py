@@ -8,10 +8,14 @@ and, every `checkpoint_every_chunks` chunks and at the end, writes a checkpoint.
 A resumed run continues from the latest checkpoint and reproduces the metrics
 the uninterrupted run would have written.
 
-Before anything is written the runner checks that the run dir can be written
+Before anything is written the runner takes the run dir's lock (`lock_run_dir`:
+a second process on the dir is refused), checks the devices, that the run dir can
+be written, that a resume finds the checkpoints its metrics.csv says were written,
 and that its disk can hold the checkpoints at their peak (`disk_plan`). A write
 that fails later (a full disk) stops the run with `RunWriteError`, leaving the
-latest complete checkpoint as it was.
+latest complete checkpoint as it was. metrics.csv and config.yaml are fsynced
+before each checkpoint is written, so that no checkpoint refers to metrics rows
+that a power loss can take back.
 """
 
 from __future__ import annotations
@@ -36,12 +40,14 @@ from tqdm import tqdm
 from uavdef_jax.config import Config, TrainConfig, config_to_dict, save_config
 from uavdef_jax.devices import device_mesh
 from uavdef_jax.env.reward import ENEMY_DESTROYED
+from uavdef_jax.files import fsync_file
 from uavdef_jax.rundir import (
     CONFIG_FILE,
     METRICS_FILE,
     RunDirError,
     RunWriteError,
     check_writable,
+    lock_run_dir,
     prepare_run_dir,
     seed_run_dir,
 )
@@ -128,10 +134,13 @@ def _checkpoint_bytes(config: Config) -> tuple[int, int]:
 
 
 def _existing_ancestor(path: Path) -> Path:
+    """The nearest dir at or above `path` that exists (a name the OS refuses is skipped)."""
     path = path.absolute()
-    while not path.exists():
+    while True:
+        with contextlib.suppress(OSError):
+            if path.exists():
+                return path
         path = path.parent
-    return path
 
 
 @dataclasses.dataclass(frozen=True)
@@ -285,28 +294,78 @@ def _resume_chunk(members: list[Member]) -> int | None:
     return max(common)
 
 
-def _start_member(trainer: Trainer, member: Member, chunk: int | None
-                  ) -> tuple[TrainState, dict]:
-    """(state, meta) of one member: fresh, or restored from its checkpoint of `chunk`."""
+FRESH_META = {"chunks": 0, "wall_time_s": 0.0, "best_greedy_success": -1.0}
+
+
+def last_committed_chunk(config: Config, rows: int) -> int:
+    """The newest checkpoint that a run whose metrics.csv holds `rows` rows had
+    finished writing for certain (0: none): a checkpoint is written after its
+    chunk's row and before the next row."""
+    num_chunks = len(chunk_sizes(config))
+    return max((chunk for chunk in range(1, rows) if _checkpoint_due(config, chunk, num_chunks)),
+               default=0)
+
+
+def _check_checkpoints_cover(member: Member, rows: int) -> None:
+    """Raise `CheckpointError` (nothing changed) if `member`'s checkpoints are older
+    than the ones its `rows` metrics rows say were written (deleted, pruned, or a
+    checkpoints dir on a disk that is not mounted): a resume would throw away
+    the chunks that they record."""
+    expected = last_committed_chunk(member.config, rows)
+    steps = ckpt.checkpoint_steps(member.run_dir)
+    if expected == 0 or (steps and steps[-1] >= expected):
+        return
+    held = f"holds checkpoint {steps[-1]} at the newest" if steps else \
+        "holds no complete checkpoint"
+    raise ckpt.CheckpointError(
+        f"--resume: {str(member.run_dir / METRICS_FILE)!r} records {rows} chunks but "
+        f"{str(member.run_dir / ckpt.CHECKPOINT_DIR)!r} {held}; expected checkpoint "
+        f"{expected} (or a later one). Nothing was changed: restore the checkpoints, or "
+        f"train afresh in another --run-dir")
+
+
+def _resume_metas(members: list[Member], logs: list[MetricsLog]) -> tuple[int | None, list[dict]]:
+    """The chunk a resume continues from (None: from the start) and every member's
+    checkpoint meta, checked before anything is written: the checkpoints cover what
+    metrics.csv records, and each meta is complete and of the members' config."""
+    chunk = _resume_chunk(members)
+    rows = [len(log.rows()) for log in logs]
+    for member, count in zip(members, rows, strict=True):
+        _check_checkpoints_cover(member, count)
+    if chunk is None:
+        return None, [FRESH_META] * len(members)
+    metas = []
+    for member, count in zip(members, rows, strict=True):
+        path = ckpt.checkpoint_path(member.run_dir, chunk)
+        meta = ckpt.check_compatible(path, member.config, ckpt.TRAINING_META)
+        if count < meta["chunks"]:
+            raise RunDirError(
+                f"--resume: {str(member.run_dir / METRICS_FILE)!r} records {count} chunks "
+                f"but checkpoint {str(path)!r} covers {meta['chunks']}; the metrics file "
+                f"does not belong to this checkpoint. Nothing was changed: restore "
+                f"{METRICS_FILE}, or train afresh in another --run-dir")
+        metas.append(meta)
+    return chunk, metas
+
+
+def _truncate_logs(logs: Sequence[MetricsLog], chunks: int) -> None:
+    """Cut every member's metrics.csv to the `chunks` rows its checkpoint covers."""
+    for log in logs:
+        try:
+            log.truncate(chunks)
+        except OSError as error:
+            raise RunWriteError(f"cannot cut {str(log.path)!r} back to the {chunks} chunks "
+                                f"of its checkpoint: {error.strerror or error} (the file is "
+                                f"as it was; free disk space and run again with "
+                                f"--resume)") from None
+
+
+def _start_member(trainer: Trainer, member: Member, chunk: int | None) -> TrainState:
+    """One member's state: fresh, or restored from its checkpoint of `chunk`."""
     state = initial_state(trainer, member.config.train.seed)
     if chunk is None:
-        return state, {"chunks": 0, "wall_time_s": 0.0, "best_greedy_success": -1.0}
-    path = ckpt.checkpoint_path(member.run_dir, chunk)
-    meta = ckpt.check_compatible(path, member.config)
-    return ckpt.restore_state(path, state), meta
-
-
-def _start_states(trainer: Trainer, members: list[Member], resume: bool,
-                  logs: list[MetricsLog]):
-    """Per-member start states and (chunks done, wall time so far, best greedy successes)."""
-    chunk = _resume_chunk(members) if resume else None
-    started = [_start_member(trainer, member, chunk) for member in members]
-    done = int(started[0][1]["chunks"])
-    if resume and is_writer():
-        for log in logs:
-            log.truncate(done)
-    return ([state for state, _ in started], done, float(started[0][1]["wall_time_s"]),
-            [float(meta["best_greedy_success"]) for _, meta in started])
+        return state
+    return ckpt.restore_state(ckpt.checkpoint_path(member.run_dir, chunk), state)
 
 
 def compile_greedy_eval(trainer: Trainer, batched: bool = False):
@@ -414,6 +473,13 @@ def _prepare_run_dirs(members: Sequence[Member], resume: bool) -> None:
     """Check that every member's run dir can take its run (`prepare_run_dir`)."""
     for member in members:
         prepare_run_dir(member.run_dir, member.config, resume)
+
+
+def check_devices(config: Config) -> None:
+    """Raise `DeviceError` (before anything is written) if JAX sees fewer devices than
+    `train.num_devices`."""
+    if config.train.num_devices > 1:
+        device_mesh(config.train.num_devices)
 
 
 def _check_disk_space(trainer: Trainer, members: Sequence[Member], progress: bool) -> None:
@@ -592,6 +658,15 @@ def _write_errors_stop_the_run(members: Sequence[Member]) -> Iterator[None]:
                             f"{_stopped_hint(members)}") from error
 
 
+def _sync_run_files(members: Sequence[Member], logs: Sequence[MetricsLog]) -> None:
+    """fsync every member's metrics.csv, config.yaml and run dir (their entries): what
+    the checkpoint about to be written refers to survives a power loss."""
+    for member, log in zip(members, logs, strict=True):
+        log.sync()
+        fsync_file(member.run_dir / CONFIG_FILE)
+        fsync_file(member.run_dir)
+
+
 def _save_checkpoints(trainer: Trainer, members: list[Member], state: TrainState,
                       batched: bool, chunk: int, wall_time: float, best: list[float]) -> None:
     """Checkpoint `chunk` of every member, then prune each to its `keep_checkpoints`: a
@@ -619,8 +694,11 @@ def run_training(config: Config, run_dir: str | Path, resume: bool = False,
     `progress_fn(chunk, rows)` is called after each chunk (see `run_members`).
     """
     run_dir = Path(run_dir)
-    return run_members(_members(config, run_dir, seeds), resume, progress,
-                       batched=seeds is not None, run_dir=run_dir, progress_fn=progress_fn)
+    members = _members(config, run_dir, seeds)
+    check_devices(config)
+    with lock_run_dir(run_dir) if is_writer() else contextlib.nullcontext():
+        return run_members(members, resume, progress, batched=seeds is not None,
+                           run_dir=run_dir, progress_fn=progress_fn)
 
 
 def run_members(members: Sequence[Member], resume: bool = False, progress: bool = True,
@@ -636,17 +714,24 @@ def run_members(members: Sequence[Member], resume: bool = False, progress: bool 
     the members' metrics.csv, to TensorBoard when tensorboardX is installed, to
     the progress bar with `progress`, and then to `progress_fn(chunk, rows)`
     (`uavdef_jax.training.progress`), on the writer process only (`is_writer`).
+    The caller holds the run dir's lock (`lock_run_dir`; `run_training` does).
     """
     members = _checked_members(members, batched)
     config = members[0].config
     swept, values = _traced_values(members, batched)
+    check_devices(config)
     _prepare_run_dirs(members, resume)
+    logs = [MetricsLog(member.run_dir / METRICS_FILE) for member in members]
+    chunk, metas = _resume_metas(members, logs) if resume else (None, [FRESH_META] * len(members))
     trainer = make_trainer(config)
     _check_disk_space(trainer, members, progress)
     _barrier("run dirs checked")
     _write_configs(members)
-    logs = [MetricsLog(member.run_dir / METRICS_FILE) for member in members]
-    states, chunks_done, wall_time, best = _start_states(trainer, members, resume, logs)
+    chunks_done, wall_time = int(metas[0]["chunks"]), float(metas[0]["wall_time_s"])
+    best = [float(meta["best_greedy_success"]) for meta in metas]
+    if resume and is_writer():
+        _truncate_logs(logs, chunks_done)
+    states = [_start_member(trainer, member, chunk) for member in members]
     _barrier("run started")
     state = _stack_members(trainer, states) if batched else states[0]
     run_chunk = chunk_runner(config, swept, batched)
@@ -654,8 +739,8 @@ def run_members(members: Sequence[Member], resume: bool = False, progress: bool 
     sizes = chunk_sizes(config)
     episodes = _episodes_so_far(logs)
     rows: list[dict[str, Any]] = []
-    with _run_progress(members, logs, config, sum(sizes[:chunks_done]), progress,
-                       progress_fn) as report, _write_errors_stop_the_run(members):
+    with _write_errors_stop_the_run(members), _run_progress(
+            members, logs, config, sum(sizes[:chunks_done]), progress, progress_fn) as report:
         for chunk in range(chunks_done + 1, len(sizes) + 1):
             started = time.perf_counter()
             state, metrics = _run_chunk(run_chunk, values, state, sizes[chunk - 1])
@@ -669,6 +754,8 @@ def run_members(members: Sequence[Member], resume: bool = False, progress: bool 
             episodes = [row["episodes"] for row in rows]
             report(chunk, rows)
             if _checkpoint_due(config, chunk, len(sizes)):
+                if is_writer():
+                    _sync_run_files(members, logs)
                 _save_checkpoints(trainer, members, state, batched, chunk, wall_time, best)
     return RunResult(run_dir=Path(run_dir) if run_dir is not None else members[0].run_dir,
                      state=state, last_row=rows[0] if rows else {}, chunks=len(sizes),
