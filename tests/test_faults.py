@@ -370,3 +370,122 @@ def test_the_disk_bound_holds_for_a_real_checkpoint(finished_run):
     assert plan.need_bytes == 3 * checkpoint_bound + 2 * best_bound
     assert plan.used_bytes == ckpt.disk_bytes(finished_run / "checkpoints") + ckpt.disk_bytes(
         finished_run / "best_policy")
+
+
+@pytest.mark.parametrize(("meta", "named"), [
+    ("[1, 2]", "is not a JSON object (it holds a list)"),
+    ('"x"', "is not a JSON object (it holds a str)"),
+    ('{"chunks": 4, "wall_time_s": "soon"}',
+     "is incomplete: wall_time_s='soon' (expected int or float); best_greedy_success "
+     "(missing); config (missing)"),
+])
+def test_checkpoint_meta_of_the_wrong_shape_is_named(finished_run, tmp_path, capsys, meta,
+                                                     named):
+    run_dir = copy_run(finished_run, tmp_path / "run")
+    (run_dir / "checkpoints" / "4" / "meta" / "metadata").write_text(meta)
+    assert train.main(_tiny(run_dir) + ["--resume"]) == 2
+    err = capsys.readouterr().err
+    assert f"the metadata of checkpoint '{run_dir / 'checkpoints' / '4'}' {named}" in err
+    assert f"delete '{run_dir / 'checkpoints' / '4'}' to fall back to" in err
+
+
+def _disk_full(*args, **kwargs):
+    raise OSError(errno.ENOSPC, "No space left on device")
+
+
+def test_a_metrics_truncation_that_fails_is_named_and_changes_nothing(
+        finished_run, tmp_path, capsys, monkeypatch):
+    from uavdef_jax.training import metrics
+
+    run_dir = _killed_after_chunk_2(finished_run, tmp_path)
+    before = (run_dir / "metrics.csv").read_text()
+    monkeypatch.setattr(metrics, "write_text_atomically", _disk_full)
+    assert train.main(_tiny(run_dir) + ["--resume"]) == 2
+    assert (f"train.py: error: cannot cut '{run_dir / 'metrics.csv'}' back to the 2 chunks of "
+            f"its checkpoint: No space left on device (the file is as it was") in \
+        capsys.readouterr().err
+    assert (run_dir / "metrics.csv").read_text() == before
+
+
+def _write_eval(path):
+    from uavdef_jax.evaluation.report import write_json
+
+    write_json(path, {"new": True})
+
+
+def _write_config(path):
+    from uavdef_jax.config import save_config
+
+    save_config(load_config(ROOT / "configs" / "paper.yaml"), path)
+
+
+def _write_sweep_summary(path):
+    from uavdef_jax.experiments.sweep import Sweep, write_summary
+
+    sweep = Sweep("s", (), (0,), 16, ())
+    write_summary(path.parent, sweep, 0, [{"rank": 1, "variant": "a"}], None)
+
+
+@pytest.mark.parametrize(("name", "write", "error"), [
+    ("eval.json", _write_eval, "RunWriteError"),  # also sweep_eval.json, sweep.json
+    ("config.yaml", _write_config, "OSError"),  # the runner names it (test above)
+    ("summary.csv", _write_sweep_summary, "RunWriteError"),
+])
+def test_a_write_that_fails_midway_leaves_the_previous_file(tmp_path, monkeypatch, name, write,
+                                                           error):
+    """The rename that would replace the file fails (a kill or a full disk at that
+    moment): the previous file is whole and no temporary file is left."""
+    path = tmp_path / name
+    path.write_text("the previous version\n")
+    monkeypatch.setattr(os, "replace", _disk_full)
+    with pytest.raises(OSError if error == "OSError" else runner.RunWriteError) as raised:
+        write(path)
+    if error == "RunWriteError":
+        assert str(raised.value).startswith(f"cannot write '{path}': No space left on device")
+    assert path.read_text() == "the previous version\n"
+    assert [p.name for p in tmp_path.iterdir()] == [name]
+
+
+def test_paths_the_os_refuses_are_named(tmp_path, capsys):
+    """A name longer than the file system allows (ENAMETOOLONG from `Path.exists`)."""
+    from uavdef_jax import rundir
+
+    long = tmp_path / ("x" * 300)
+    assert train.main(_tiny(long)) == 2
+    assert f"train.py: error: cannot use the path '{long}': File name too long" in \
+        capsys.readouterr().err
+    checks = [lambda: rundir.prepare_run_dir(long, load_config(ROOT / "configs" / "paper.yaml"),
+                                             resume=True),
+              lambda: rundir.load_run_config(long), lambda: rundir.seed_dirs(long),
+              lambda: rundir.is_policy_dir(long)]
+    for check in checks:
+        with pytest.raises(rundir.RunDirError, match=f"cannot use the path '.*{'x' * 300}"):
+            check()
+
+
+def test_metrics_and_config_are_fsynced_before_each_checkpoint(finished_run, tmp_path,
+                                                               monkeypatch):
+    """The resume after chunk 2 writes rows 3 and 4, then checkpoint 4: metrics.csv (with
+    row 4) and config.yaml reach the disk before the checkpoint is begun."""
+    run_dir = _killed_after_chunk_2(finished_run, tmp_path)
+    events, fsync, save = [], os.fsync, ckpt.save_checkpoint
+
+    def recorded_fsync(descriptor):
+        path = os.readlink(f"/proc/self/fd/{descriptor}")
+        if path == str(run_dir / "metrics.csv"):
+            events.append(("fsync metrics.csv", len(_rows(run_dir))))
+        elif path in (str(run_dir / "config.yaml"), str(run_dir)):
+            events.append((f"fsync {os.path.basename(path)}", None))
+        fsync(descriptor)
+
+    def recorded_save(directory, chunk, *args, **kwargs):
+        events.append(("checkpoint", chunk))
+        save(directory, chunk, *args, **kwargs)
+
+    monkeypatch.setattr(os, "fsync", recorded_fsync)
+    monkeypatch.setattr(ckpt, "save_checkpoint", recorded_save)
+    assert train.main(_tiny(run_dir) + ["--resume"]) == 0
+    last = events.index(("checkpoint", 4))
+    assert ("fsync metrics.csv", 4) in events[:last]
+    assert ("fsync config.yaml", None) in events[:last]
+    assert ("fsync run", None) in events[:last]

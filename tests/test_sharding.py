@@ -120,7 +120,7 @@ def test_more_devices_than_jax_sees_is_a_clear_error(tmp_path, capsys):
     assert train.main(TINY_CLI + ["--run-dir", str(tmp_path / "run"), "--devices", "4"]) == 2
     assert f"train.num_devices=4 is invalid: JAX sees {len(jax.devices())}" in \
         capsys.readouterr().err
-    assert not (tmp_path / "run" / "checkpoints").exists()
+    assert not (tmp_path / "run").exists()  # checked before anything is written
 
 
 def test_devices_all_takes_the_most_devices_that_the_sizes_divide():

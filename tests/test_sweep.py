@@ -2,8 +2,15 @@
 
 from __future__ import annotations
 
+import contextlib
 import csv
+import errno
+import io
+import itertools
 import json
+import os
+import shutil
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -11,7 +18,7 @@ import pytest
 import yaml
 
 import train
-from uavdef_jax.config import load_config
+from uavdef_jax.config import LearningBudgetWarning, load_config
 from uavdef_jax.experiments.sweep import (
     GROUP_LINE,
     SUMMARY_LINE,
@@ -45,20 +52,40 @@ def _metrics(path: Path) -> list[dict[str, float]]:
                 for row in csv.DictReader(handle)]
 
 
+VARIANTS = [f"actor_lr={lr}_checkpoint_every_chunks={every}"
+            for lr in ("0.0001", "0.001") for every in (1, 2)]
+SUMMARY_FILES = ("summary.csv", "summary.json")
+
+
+@pytest.fixture(scope="module")
+def finished_sweep(tmp_path_factory):
+    """A 4 x 2 sweep trained by `train.py --sweep`: (sweep file, sweep dir, stdout).
+
+    Two learning rates (traced) times two checkpoint intervals (which take no part in
+    the compiled program but split the members into two groups of 4), so that both
+    groups run one compiled program.
+    """
+    tmp_path = tmp_path_factory.mktemp("sweep")
+    path = _write_sweep(tmp_path, seeds=[0, 1], eval_episodes=16, grid={
+        "agent.actor_lr": [1e-4, 1e-3], "train.checkpoint_every_chunks": [1, 2]})
+    stdout = io.StringIO()
+    with warnings.catch_warnings(), contextlib.redirect_stdout(stdout):
+        warnings.simplefilter("ignore", LearningBudgetWarning)
+        assert train.main(["--sweep", str(path), "--run-dir", str(tmp_path / "sweep"),
+                           "--no-progress"]) == 0
+    return path, tmp_path / "sweep", stdout.getvalue()
+
+
 @pytest.mark.filterwarnings("ignore::uavdef_jax.config.LearningBudgetWarning")
-def test_a_two_by_two_sweep_equals_the_four_runs_one_by_one(tmp_path, capsys):
-    path = _write_sweep(tmp_path, seeds=[0, 1], eval_episodes=16,
-                        grid={"agent.actor_lr": [1e-4, 1e-3], "replay.alpha": [0.6]})
+def test_a_sweep_equals_its_runs_one_by_one(finished_sweep, tmp_path):
+    path, out, printed = finished_sweep
     sweep = load_sweep(path)
-    members = sweep.members(tmp_path / "sweep")
-    assert len(members) == 4 and len(group_members(members)) == 1
-    assert train.main(["--sweep", str(path), "--run-dir", str(tmp_path / "sweep"),
-                       "--no-progress"]) == 0
-    # The lines that benchmarks.ablations reads: one group of 4 members, the summary's time.
-    printed = capsys.readouterr().out
-    assert [(g, m) for g, m, _ in GROUP_LINE.findall(printed)] == [("0", "4")]
+    groups = group_members(sweep.members(out))
+    assert [len(group) for group in groups] == [4, 4]
+    # The lines that benchmarks.ablations reads: two groups of 4 members, the summary's time.
+    assert [(g, m) for g, m, _ in GROUP_LINE.findall(printed)] == [("0", "4"), ("1", "4")]
     assert SUMMARY_LINE.search(printed)
-    for member in members:
+    for member in groups[0]:
         alone = tmp_path / "alone" / member.run_dir.parent.name / member.run_dir.name
         run_training(member.config, alone, progress=False)
         swept, single = _metrics(member.run_dir / "metrics.csv"), _metrics(alone / "metrics.csv")
@@ -67,23 +94,81 @@ def test_a_two_by_two_sweep_equals_the_four_runs_one_by_one(tmp_path, capsys):
             for name in b:
                 np.testing.assert_allclose(a[name], b[name], rtol=1e-4, atol=1e-6,
                                            err_msg=f"{member.run_dir} {name}")
-    with open(tmp_path / "sweep" / "summary.csv") as handle:
+    with open(out / "summary.csv") as handle:
         table = list(csv.DictReader(handle))
-    assert [row["rank"] for row in table] == ["1", "2"]
-    assert float(table[0]["mean_success"]) >= float(table[1]["mean_success"])
-    assert {row["variant"] for row in table} == {"actor_lr=0.0001_alpha=0.6",
-                                                 "actor_lr=0.001_alpha=0.6"}
+    assert [row["rank"] for row in table] == ["1", "2", "3", "4"]
+    assert all(float(a["mean_success"]) >= float(b["mean_success"])
+               for a, b in itertools.pairwise(table))
+    assert sorted(row["variant"] for row in table) == VARIANTS
     assert table[0]["agent.actor_lr"] in ("0.0001", "0.001")
-    summary = json.loads((tmp_path / "sweep" / "summary.json").read_text())
+    summary = json.loads((out / "summary.json").read_text())
     intercept = summary["intercept"]  # the heuristic on the same 16 episodes as the variants
     assert intercept["episodes"] == 16 and intercept["success_rate"] > 0.8
     assert intercept["outcomes"]["enemy_destroyed"] == round(16 * intercept["success_rate"])
-    assert (tmp_path / "sweep" / "summary.png").stat().st_size > 0
-    assert train_sweep(sweep, tmp_path / "sweep", resume=True, progress=False) == []
+    assert (out / "summary.png").stat().st_size > 0
+    assert train_sweep(sweep, out, resume=True, progress=False) == []
     with pytest.raises(RunDirError, match="--resume"):
-        train_sweep(sweep, tmp_path / "sweep", progress=False)
+        train_sweep(sweep, out, progress=False)
     with pytest.raises(RunDirError, match="differs"):
-        train_sweep(load_sweep(path, seeds=[0]), tmp_path / "sweep", resume=True)
+        train_sweep(load_sweep(path, seeds=[0]), out, resume=True)
+    assert not (out / ".lock").exists()
+
+
+@pytest.mark.parametrize("killed", ["during group 0", "between the groups"])
+def test_a_sweep_killed_midway_resumes_to_the_uninterrupted_summary(
+        finished_sweep, tmp_path, capsys, killed):
+    """The sweep dir as a kill leaves it: during group 0 (its members' latest checkpoint,
+    of chunk 2, unwritten: they resume from checkpoint 1), or after group 0 (nothing of
+    group 1 written); neither has written the summary. `train.py --sweep --resume`
+    trains what is missing and ends with the summary of the uninterrupted sweep."""
+    path, whole, _ = finished_sweep
+    out = shutil.copytree(whole, tmp_path / "sweep")
+    groups = group_members(load_sweep(path).members(out))
+    for name in (*SUMMARY_FILES, "summary.png"):
+        (out / name).unlink()
+    for variant in {member.run_dir.parent for member in groups[1]}:
+        shutil.rmtree(variant)
+    if killed == "during group 0":
+        for member in groups[0]:
+            shutil.rmtree(member.run_dir / "checkpoints" / "2")
+    assert train.main(["--sweep", str(path), "--run-dir", str(out), "--no-progress",
+                       "--resume"]) == 0
+    trained = [g for g, _, _ in GROUP_LINE.findall(capsys.readouterr().out)]
+    assert trained == (["0", "1"] if killed == "during group 0" else ["1"])
+    for name in SUMMARY_FILES:
+        assert (out / name).read_text() == (whole / name).read_text(), name
+    for member in groups[0] + groups[1]:
+        relative = member.run_dir.relative_to(out)
+        assert _learning_text(member.run_dir) == _learning_text(whole / relative), relative
+
+
+def _learning_text(run_dir: Path) -> list[dict[str, str]]:
+    """metrics.csv's rows as written, without the columns that time the machine."""
+    with open(run_dir / "metrics.csv") as handle:
+        return [{k: v for k, v in row.items() if k not in TIMING_COLUMNS}
+                for row in csv.DictReader(handle)]
+
+
+def test_a_locked_or_unwritable_sweep_dir_is_refused_naming_the_cause(
+        tmp_path, capsys, monkeypatch):
+    from uavdef_jax.evaluation import report
+    from uavdef_jax.rundir import lock_run_dir
+
+    path = _write_sweep(tmp_path, grid={"agent.gamma": [0.9]})
+    out = tmp_path / "out"
+    argv = ["--sweep", str(path), "--run-dir", str(out), "--no-progress"]
+    with lock_run_dir(out):
+        assert train.main(argv) == 2
+    assert f"run dir '{out}' is in use by process {os.getpid()}" in capsys.readouterr().err
+
+    def disk_full(*args):
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(report, "write_json_atomically", disk_full)
+    assert train.main(argv) == 2
+    assert (f"train.py: error: cannot write '{out / 'sweep.json'}': No space left on device"
+            in capsys.readouterr().err)
+    assert not out.exists()
 
 
 def test_fields_that_shape_the_program_split_the_sweep_into_groups(tmp_path):

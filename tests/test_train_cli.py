@@ -254,6 +254,21 @@ def test_tensorboard_scalars_are_written_when_tensorboardx_is_installed(tmp_path
     assert ("success_rate", 600) in scalars and ("params/actor/Dense_0/kernel/var", 800) in scalars
 
 
+def test_a_tensorboard_dir_that_cannot_be_made_stops_the_run_with_its_path(
+        finished_run, tmp_path, monkeypatch, capsys):
+    class RefusedSummaryWriter:
+        def __init__(self, logdir):
+            raise OSError(13, "Permission denied", logdir)
+
+    monkeypatch.setitem(sys.modules, "tensorboardX", _fake_module(RefusedSummaryWriter))
+    run_dir = copy_run(finished_run, tmp_path / "tb")
+    assert train.main(_tiny(run_dir) + ["--resume"]) == 2
+    err = capsys.readouterr().err
+    assert (f"train.py: error: cannot write '{run_dir / 'tensorboard'}': Permission denied; "
+            f"the run stopped and the latest complete checkpoint, "
+            f"'{run_dir / 'checkpoints' / '4'}', is intact") in err
+
+
 def _fake_module(summary_writer):
     module = type(sys)("tensorboardX")
     module.SummaryWriter = summary_writer
