@@ -161,6 +161,17 @@ def test_resume_refuses_when_the_checkpoints_metrics_record_are_gone(
     assert (run_dir / "checkpoints").is_symlink() == how.endswith("symlink")
 
 
+def test_resume_refuses_metrics_shorter_than_the_checkpoint(finished_run, tmp_path, capsys):
+    run_dir = copy_run(finished_run, tmp_path / "run")
+    lines = (run_dir / "metrics.csv").read_text().splitlines(keepends=True)
+    (run_dir / "metrics.csv").write_text("".join(lines[:2]))
+    assert train.main(_tiny(run_dir) + ["--resume"]) == 2
+    assert (f"--resume: '{run_dir / 'metrics.csv'}' records 1 chunks but checkpoint "
+            f"'{run_dir / 'checkpoints' / '4'}' covers 4; the metrics file does not belong "
+            f"to this checkpoint. Nothing was changed") in capsys.readouterr().err
+    assert (run_dir / "metrics.csv").read_text() == "".join(lines[:2])
+
+
 def _never_called(*args, **kwargs):
     raise AssertionError("the run built a trainer")
 
