@@ -160,6 +160,24 @@ def test_cli_reports_bad_runs_and_checkpoints(run_dir, tmp_path, capsys, damage,
     assert not (run / "eval.json").exists()
 
 
+def test_cli_never_writes_into_the_runs_own_files(run_dir, tmp_path, capsys):
+    """Refused after the policy is loaded, before a rollout is compiled."""
+    run = copy_run(run_dir, tmp_path)
+    before = {path: path.read_bytes() for path in run.rglob("*") if path.is_file()}
+    for out, message in [
+        ("metrics.csv", "is a file; evaluate writes its files into a dir"),
+        ("config.yaml", "is a file"), ("checkpoints", "which only training writes"),
+        ("checkpoints/4/eval", "which only training writes"),
+        ("best_policy/x.json", "which only training writes"),
+    ]:
+        assert evaluate.main(["--run-dir", str(run), "--episodes", "4", "--no-figures",
+                              "--baselines", "--out", str(run / out)]) == 2
+        error = capsys.readouterr().err
+        assert error.startswith(f"uavdef-evaluate: error: output dir {str(run / out)!r}")
+        assert message in error
+    assert {path: path.read_bytes() for path in run.rglob("*") if path.is_file()} == before
+
+
 def test_cli_reports_a_missing_run_dir(tmp_path, capsys):
     assert evaluate.main(["--run-dir", str(tmp_path / "absent")]) == 2
     assert "absent" in capsys.readouterr().err
@@ -254,6 +272,9 @@ def test_curves_report_unusable_metrics(tmp_path):
     (tmp_path / "empty.csv").write_text("episodes,success_rate\n")
     with pytest.raises(ValueError, match="no rows"):
         curves.load_metrics(tmp_path / "empty.csv")
+    (tmp_path / "long.csv").write_text("episodes,success_rate\n1,0.5\n2,0.5,7\n")
+    with pytest.raises(ValueError, match="line 3 has 3 cells, more than the 2 columns"):
+        curves.load_metrics(tmp_path / "long.csv")
     metrics = {"episodes": np.arange(3.0), "env_steps": np.arange(3.0)}
     with pytest.raises(ValueError, match="wall_time_s"):
         curves.plot_training_curves(metrics)

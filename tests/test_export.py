@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
 import shutil
+import warnings
 from pathlib import Path
 
 import jax
@@ -16,12 +18,18 @@ import uavdef_jax
 from uavdef_jax import evaluate, export
 from uavdef_jax.config import load_config, save_config
 from uavdef_jax.evaluation import export as policy_export
-from uavdef_jax.evaluation.policies import load_policy, load_run_policy
+from uavdef_jax.evaluation.policies import (
+    UncheckedPolicyWarning,
+    config_checksum,
+    load_policy,
+    load_run_policy,
+)
 from uavdef_jax.evaluation.run import evaluate_run
 from uavdef_jax.training.checkpoint import read_meta, tree_checksums
 from uavdef_jax.viz.curves import load_metrics
 
 MAX_BYTES = 600_000  # the policy dir is meant to be committed
+PRETRAINED = Path(__file__).parents[1] / "pretrained"
 
 
 @pytest.fixture(scope="module")
@@ -55,7 +63,8 @@ def test_the_policy_dir_is_small_and_self_contained(run_dir, policy_dir):
         "source_run_dir": str(run_dir), "source_checkpoint": str(best.checkpoint),
         "chunks": best.meta["chunks"], "greedy_success_rate": best.meta["greedy_success_rate"],
         "greedy_eval_episodes": 16, "train_num_uavs": 5,
-        "checksums": {"policy": tree_checksums(best.actor_params)}}
+        "checksums": {"policy": tree_checksums(best.actor_params),
+                      "config.yaml": config_checksum((run_dir / "config.yaml").read_bytes())}}
 
 
 def test_the_exported_policy_acts_as_the_runs_best_policy(run_dir, policy_dir):
@@ -136,6 +145,84 @@ def test_a_failed_export_leaves_nothing_behind(run_dir, tmp_path, monkeypatch):
     assert list(tmp_path.iterdir()) == []
 
 
+def test_force_never_replaces_a_run_nor_writes_inside_one(run_dir, policy_dir, tmp_path, capsys):
+    run = copy_run(run_dir, tmp_path / "run")
+    before = tree_digest(run)
+    other_run = tmp_path / "other-run"  # what is left of a run: its config and metrics
+    other_run.mkdir()
+    for name in ("config.yaml", "metrics.csv"):
+        shutil.copyfile(run / name, other_run / name)
+    holder = tmp_path / "holder"
+    shutil.copytree(policy_dir, holder / "kept-policy")
+    for out, force, message in [
+        (run / "checkpoints", True, "is inside"), (run / "best_policy" / "new", False, "is inside"),
+        (run / "exported", False, "is inside"), (other_run, True, "holds a training run"),
+        (holder, True, "holds the training run or policy dir"),
+    ]:
+        argv = ["--run-dir", str(run), "--out", str(out)] + (["--force"] if force else [])
+        assert export.main(argv) == 2
+        error = capsys.readouterr().err
+        assert error.startswith(f"uavdef-export: error: output dir {str(out)!r}"), error
+        assert message in error and "choose" in error and error.count("\n") == 1
+    assert tree_digest(run) == before  # the checkpoints and the best policy survived
+    assert sorted(p.name for p in other_run.iterdir()) == ["config.yaml", "metrics.csv"]
+    assert [p.name for p in holder.iterdir()] == ["kept-policy"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["holder", "other-run", "run"]
+
+
+def test_a_forced_replace_that_fails_midway_leaves_the_old_policy_dir(run_dir, policy_dir,
+                                                                      tmp_path, monkeypatch):
+    old = Path(shutil.copytree(policy_dir, tmp_path / "policy"))
+    before = tree_digest(old)
+    real_replace = os.replace
+
+    def fail_moving_in(source, target):
+        if Path(target) == old and not Path(source).name.endswith(".replaced"):
+            raise OSError("disk full")
+        real_replace(source, target)
+
+    with monkeypatch.context() as patch:
+        patch.setattr(policy_export.os, "replace", fail_moving_in)
+        with pytest.raises(OSError, match="disk full"):
+            policy_export.export_policy(run_dir, old, run_dir / "checkpoints" / "2", force=True)
+    assert tree_digest(old) == before and [p.name for p in tmp_path.iterdir()] == ["policy"]
+    policy_export.export_policy(run_dir, old, run_dir / "checkpoints" / "2", force=True)
+    assert read_meta(old / "policy")["chunks"] == 2
+    assert [p.name for p in tmp_path.iterdir()] == ["policy"]  # the old one is deleted
+
+
+def _without_config_checksum(policy: Path) -> None:
+    """Make `policy` look exported before config checksums (its meta's JSON rewritten)."""
+    path = policy / "policy" / "meta" / "metadata"
+    meta = json.loads(path.read_text())
+    del meta["checksums"]["config.yaml"]
+    path.write_text(json.dumps(meta))
+
+
+def test_a_policy_dir_without_a_config_checksum_loads_with_a_warning(policy_dir, tmp_path,
+                                                                     capsys):
+    policy = Path(shutil.copytree(policy_dir, tmp_path / "policy"))
+    _without_config_checksum(policy)
+    with pytest.warns(UncheckedPolicyWarning, match="exported without the checksum of its"):
+        load_policy(policy)
+    assert evaluate.main(["--checkpoint", str(policy), "--out", str(policy / "eval"),
+                          "--no-figures"]) == 2
+    warning, error = capsys.readouterr().err.splitlines()
+    assert warning.startswith(f"uavdef-evaluate: warning: policy dir {str(policy)!r} was "
+                              f"exported without the checksum") and "re-export it" in warning
+    assert error.startswith("uavdef-evaluate: error: output dir")
+
+
+def test_every_committed_policy_dir_loads_checked():
+    committed = [path for path in PRETRAINED.iterdir() if path.is_dir()]
+    assert committed
+    for path in committed:
+        with warnings.catch_warnings():
+            warnings.simplefilter("error", UncheckedPolicyWarning)
+            loaded = load_policy(path)
+        assert set(loaded.meta["checksums"]) == {"policy", "config.yaml"}, path
+
+
 def _without(name: str):
     def damage(run: Path) -> None:
         path = run / name
@@ -144,10 +231,16 @@ def _without(name: str):
     return damage
 
 
+def _extra_cell(run: Path) -> None:
+    with (run / "metrics.csv").open("a") as file:
+        file.write(",".join(["1"] * (len(load_metrics(run / "metrics.csv")) + 1)) + "\n")
+
+
 @pytest.mark.parametrize(("damage", "argv", "message"), [
     (None, ["--run-dir", "{tmp}/absent"], "absent' does not exist"),
     (_without("config.yaml"), [], "config.yaml missing"),
     (_without("metrics.csv"), [], "no usable metrics.csv"),
+    (_extra_cell, [], "no usable metrics.csv: metrics file"),
     (_without("best_policy"), [], "holds no best policy"),
     (None, ["--checkpoint", "{tmp}/nowhere"], "nowhere' does not exist"),
     (_without("checkpoints/2/policy"), ["--checkpoint", "{run}/checkpoints/2"],
@@ -164,7 +257,8 @@ def test_export_reports_bad_input(run_dir, policy_dir, tmp_path, capsys, damage,
     for flag, value in zip(extra[::2], extra[1::2], strict=True):
         values[flag] = value
     assert export.main([item for pair in values.items() for item in pair]) == 2
-    assert message in capsys.readouterr().err
+    error = capsys.readouterr().err
+    assert message in error and error.startswith("uavdef-export: error: ")
     assert not (tmp_path / "out").exists()
 
 
@@ -189,6 +283,21 @@ def _narrow_config(policy: Path) -> None:
                 policy / "config.yaml")
 
 
+def _faster_config(policy: Path) -> None:
+    save_config(load_config(policy / "config.yaml", ["env.params.accel_tangential_max=3.0"]),
+                policy / "config.yaml")
+
+
+def _unchecked(*damages):
+    """`damages` to a policy dir exported before config checksums."""
+    def damage(policy: Path) -> None:
+        _without_config_checksum(policy)
+        for each in damages:
+            each(policy)
+
+    return damage
+
+
 @pytest.mark.parametrize(("damage", "argv", "message"), [
     (None, [], "no run dir: give --run-dir"),
     (None, ["--checkpoint", "best"], "no run dir"),
@@ -201,8 +310,11 @@ def _narrow_config(policy: Path) -> None:
     (_remove_config, ["--checkpoint", "{policy}"], "lacks ['config.yaml']"),
     (_remove_actor, ["--checkpoint", "{policy}"], "missing item(s) ['policy']"),
     (_garble_actor, ["--checkpoint", "{policy}"], "cannot restore 'policy'"),
-    (_bad_config, ["--checkpoint", "{policy}"], "agent.gamma"),
-    (_narrow_config, ["--checkpoint", "{policy}"], "shape"),
+    (_faster_config, ["--checkpoint", "{policy}"], "does not match the one exported with its "
+                                                   "actor (checksum "),
+    (_bad_config, ["--checkpoint", "{policy}"], "it was edited after export; re-export the"),
+    (_unchecked(_bad_config), ["--checkpoint", "{policy}"], "agent.gamma"),
+    (_unchecked(_narrow_config), ["--checkpoint", "{policy}"], "shape"),
 ])
 def test_evaluate_reports_bad_policy_dirs(run_dir, policy_dir, tmp_path, capsys, monkeypatch,
                                           damage, argv, message):

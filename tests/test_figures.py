@@ -197,6 +197,7 @@ def test_a_sweep_without_seed_dirs_fails_clearly(tmp_path, sweep, capsys):
 @pytest.mark.parametrize(("content", "message"), [
     (None, "does not exist"), ("", "no rows"), ("chunk,episodes\n1,abc\n", "could not convert"),
     ("chunk,episodes\n1,2\n", "lack the column"),
+    ("chunk,episodes\n1,2,3\n", "line 2 has 3 cells, more than the 2 columns of its header"),
 ])
 def test_missing_or_unreadable_metrics_fail_clearly(tmp_path, sweep, capsys, content, message):
     (tmp_path / "seed_4").mkdir()
@@ -204,6 +205,21 @@ def test_missing_or_unreadable_metrics_fail_clearly(tmp_path, sweep, capsys, con
         (tmp_path / "seed_4" / "metrics.csv").write_text(content)
     code, err = run_cli(tmp_path, sweep / "seed_0", tmp_path / "out", capsys)
     assert code == 2 and "seed 4" in err and message in err
+    assert err.startswith("uavdef-figures: error: ") and err.count("\n") == 1
+
+
+def test_an_out_dir_that_would_change_a_run_or_a_file_is_refused(tmp_path, sweep, capsys):
+    run = sweep / "seed_0"
+    before = {path: path.stat().st_mtime_ns for path in run.rglob("*")}
+    (tmp_path / "notes.txt").write_text("mine")
+    for out, message in [(run / "best_policy", "which only training writes"),
+                         (run / "checkpoints" / "figures", "which only training writes"),
+                         (tmp_path / "notes.txt", "is a file; figures writes its files")]:
+        code, err = run_cli(sweep, run, out, capsys)
+        assert code == 2 and err.startswith(f"uavdef-figures: error: output dir {str(out)!r}")
+        assert message in err
+    assert {path: path.stat().st_mtime_ns for path in run.rglob("*")} == before
+    assert (tmp_path / "notes.txt").read_text() == "mine"
 
 
 def test_bad_sweep_eval_or_policy_fail_clearly(tmp_path, sweep, capsys):

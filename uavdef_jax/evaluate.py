@@ -10,8 +10,11 @@ The policy comes from a training run (`--run-dir`, its latest checkpoint unless
 (`--checkpoint DIR` alone). Writes `<out>/eval.json` and a copy
 `<out>/eval_<N>uav.json` that a later evaluation at another swarm size leaves
 alone, and (unless `--no-figures`) `<out>/figures/`: `trajectory_<N>uav.png`,
-`training_curves.png`, `parameter_stats.png`. `<out>` is `--out`, by default the
-run dir, or `runs/eval/<policy dir name>` for a policy dir (never the policy dir).
+`training_curves.png`, `parameter_stats.png`, replacing files of those names and
+nothing else. `<out>` is `--out`, by default the run dir, or
+`runs/eval/<policy dir name>` for a policy dir; it is refused if it is a file, a
+policy dir or inside one, or inside a run's `checkpoints/` or `best_policy/`.
+On bad input it prints one line `uavdef-evaluate: error: ...` and exits with 2.
 """
 
 from __future__ import annotations
@@ -20,18 +23,22 @@ import argparse
 import sys
 from pathlib import Path
 
+from uavdef_jax import cli
 from uavdef_jax.baselines import POLICIES
 from uavdef_jax.config import ConfigError
 from uavdef_jax.devices import DeviceError, start_devices
+from uavdef_jax.evaluation.policies import UncheckedPolicyWarning
 from uavdef_jax.evaluation.report import format_summary, positive_int
 from uavdef_jax.evaluation.run import EVAL_ROOT, LEARNED, evaluate_run, format_comparison
 from uavdef_jax.rundir import RunDirError
 from uavdef_jax.training.checkpoint import CheckpointError
 
+COMMAND = "uavdef_jax.evaluate"
+
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     """The command line; argparse exits with code 2 on a malformed one."""
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = cli.parser(COMMAND, __doc__)
     parser.add_argument("--run-dir", type=Path, default=None,
                         help="the training run's dir (omit it for a policy dir --checkpoint)")
     parser.add_argument("--num-uavs", type=positive_int, default=None,
@@ -42,8 +49,10 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                         help="a checkpoint dir or 'best' (default: the run's latest), or "
                              "without --run-dir a policy dir written by uavdef_jax.export")
     parser.add_argument("--out", type=Path, default=None,
-                        help=f"output dir (default: the run dir; for a policy dir "
-                             f"{EVAL_ROOT}/<its name>)")
+                        help=f"dir to write eval.json, eval_<N>uav.json and figures/ into "
+                             f"(default: the run dir; for a policy dir {EVAL_ROOT}/<its "
+                             f"name>); not a policy dir, nor inside a run's checkpoints/ or "
+                             f"best_policy/")
     parser.add_argument("--baselines", nargs="*", choices=sorted(POLICIES), default=None,
                         metavar="NAME", help=f"baselines to compare with, of {sorted(POLICIES)} "
                         f"(default: all; none if the flag has no names)")
@@ -60,13 +69,14 @@ def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     try:
         start_devices()
-        result = evaluate_run(args.run_dir, num_uavs=args.num_uavs, episodes=args.episodes,
-                              seed=args.seed, checkpoint=args.checkpoint,
-                              figures=not args.no_figures, baselines=args.baselines,
-                              out_dir=args.out, num_devices=args.devices)
-    except (ConfigError, CheckpointError, RunDirError, DeviceError, ValueError) as error:
-        print(f"error: {error}", file=sys.stderr)
-        return 2
+        with cli.reporting_warnings(COMMAND, UncheckedPolicyWarning):
+            result = evaluate_run(args.run_dir, num_uavs=args.num_uavs, episodes=args.episodes,
+                                  seed=args.seed, checkpoint=args.checkpoint,
+                                  figures=not args.no_figures, baselines=args.baselines,
+                                  out_dir=args.out, num_devices=args.devices)
+    except (ConfigError, CheckpointError, RunDirError, DeviceError, ValueError,
+            OSError) as error:
+        return cli.report_error(COMMAND, error)
     print(f"checkpoint {result['checkpoint']} (trained with {result['train_num_uavs']} UAVs), "
           f"evaluated with {result['num_uavs']} UAVs, seed {result['seed']}")
     print(format_summary(LEARNED, result[LEARNED]))

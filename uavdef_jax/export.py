@@ -8,9 +8,14 @@ The policy dir holds `config.yaml` (the run's resolved config), `metrics.csv`
 `best_policy/<chunk>` with the actor parameters alone (item `policy`) and JSON
 metadata (item `meta`: the source run and checkpoint, the chunk, the greedy
 success it was selected with), a few hundred KB in all. `uavdef_jax.evaluate`
-reads it without the run (`--checkpoint DIR`, `load_policy`). The export is
-built in a temporary sibling dir and renamed into place, so a failed one
-leaves nothing behind; a non-empty `--out` is only replaced with `--force`.
+reads it without the run (`--checkpoint DIR`, `load_policy`), and refuses it
+once its config.yaml is edited (the metadata holds config.yaml's sha256). The
+export is built in a temporary sibling dir and renamed into place, so a failed
+one leaves nothing behind. `--out` must lie outside every run dir and policy
+dir; a non-empty `--out` is only replaced with `--force`, and never when it is
+or holds a training run or holds another policy dir (the old dir is renamed
+aside and deleted once the new one is in place). On bad input it prints one
+line `uavdef-export: error: ...` and exits with 2.
 """
 
 from __future__ import annotations
@@ -19,20 +24,26 @@ import argparse
 import sys
 from pathlib import Path
 
+from uavdef_jax import cli
 from uavdef_jax.config import ConfigError
 from uavdef_jax.evaluation.export import ExportError, export_policy
 from uavdef_jax.rundir import POLICY_DIR, RunDirError
 from uavdef_jax.training.checkpoint import BEST, CheckpointError, disk_bytes, read_meta
 
+COMMAND = "uavdef_jax.export"
+
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     """The command line; argparse exits with code 2 on a malformed one."""
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = cli.parser(COMMAND, __doc__)
     parser.add_argument("--run-dir", type=Path, required=True, help="the training run's dir")
-    parser.add_argument("--out", type=Path, required=True, help="the policy dir to write")
+    parser.add_argument("--out", type=Path, required=True,
+                        help="the policy dir to write, outside every run dir and policy dir")
     parser.add_argument("--checkpoint", default=BEST,
                         help="'best' (default: the best greedy policy) or a checkpoint dir")
-    parser.add_argument("--force", action="store_true", help="replace a non-empty --out")
+    parser.add_argument("--force", action="store_true",
+                        help="replace a non-empty --out: an exported policy dir or a dir of "
+                             "other files, never a dir that is or holds a run")
     return parser.parse_args(argv)
 
 
@@ -41,9 +52,8 @@ def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     try:
         out_dir = export_policy(args.run_dir, args.out, args.checkpoint, force=args.force)
-    except (ConfigError, CheckpointError, RunDirError, ExportError) as error:
-        print(f"error: {error}", file=sys.stderr)
-        return 2
+    except (ConfigError, CheckpointError, RunDirError, ExportError, OSError) as error:
+        return cli.report_error(COMMAND, error)
     meta = read_meta(out_dir / POLICY_DIR)
     greedy = meta["greedy_success_rate"]
     print(f"exported {meta['source_checkpoint']} (chunk {meta['chunks']}, greedy success "

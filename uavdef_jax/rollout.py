@@ -1,6 +1,9 @@
 """Batched rollout of a baseline policy: success rate, outcome breakdown, one picture.
 
     python -m uavdef_jax.rollout --policy pursuit --num-uavs 5 --episodes 4096 --plot out.png
+
+Writes only the files that `--plot` and `--json` name. On bad input it prints one line
+`uavdef-rollout: error: ...` and exits with 2.
 """
 
 from __future__ import annotations
@@ -9,15 +12,18 @@ import argparse
 import json
 import sys
 
+from uavdef_jax import cli
 from uavdef_jax.baselines import POLICIES
 from uavdef_jax.env.environment import make
 from uavdef_jax.evaluation.report import format_summary, positive_int, write_json
 from uavdef_jax.evaluation.run import evaluate_baseline, plot_baseline_episode
 
+COMMAND = "uavdef_jax.rollout"
+
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     """The command line; argparse exits with code 2 on a malformed one."""
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = cli.parser(COMMAND, __doc__)
     parser.add_argument("--policy", default="pursuit", choices=sorted(POLICIES))
     parser.add_argument("--num-uavs", type=positive_int, default=5)
     parser.add_argument("--episodes", type=positive_int, default=4096)
@@ -51,15 +57,14 @@ def main(argv: list[str] | None = None) -> int:
     try:
         _, params = make(args.num_uavs, **parse_overrides(args.overrides))
         summary = evaluate_baseline(args.policy, params, args.episodes, args.seed)
-    except ValueError as error:
-        print(f"error: {error}", file=sys.stderr)
-        return 2
-    print(format_summary(args.policy, summary))
-    if args.json:
-        write_json(args.json, summary)
-    if args.plot:
-        path = plot_baseline_episode(args.policy, params, args.plot, args.seed)
-        print(f"trajectory figure: {path}")
+        print(format_summary(args.policy, summary))
+        if args.json:
+            write_json(args.json, summary)
+        if args.plot:
+            print(f"trajectory figure: "
+                  f"{plot_baseline_episode(args.policy, params, args.plot, args.seed)}")
+    except (ValueError, OSError) as error:
+        return cli.report_error(COMMAND, error)
     return 0
 
 

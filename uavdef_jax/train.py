@@ -17,6 +17,9 @@ import time
 import warnings
 from pathlib import Path
 
+from uavdef_jax import cli
+
+COMMAND = "uavdef_jax.train"
 DEFAULT_CONFIG = Path(__file__).resolve().parents[1] / "configs" / "default.yaml"
 
 
@@ -101,7 +104,7 @@ def _load_config_reporting_warnings(path: Path, overrides: list[str]):
         config = load_config(path, overrides)
     for warning in caught:
         if issubclass(warning.category, LearningBudgetWarning):
-            print(f"train.py: warning: {warning.message}", file=sys.stderr)
+            print(f"{cli.NAMES[COMMAND]}: warning: {warning.message}", file=sys.stderr)
         else:
             warnings.showwarning(warning.message, warning.category, warning.filename,
                                  warning.lineno)
@@ -128,8 +131,7 @@ def _run_sweep(args: argparse.Namespace, overrides: list[str]) -> int:
         rows = summarize_sweep(sweep, out)
         summary_s = time.perf_counter() - summary_start
     except (ConfigError, CheckpointError, RunDirError, DeviceError) as error:
-        print(f"train.py: error: {error}", file=sys.stderr)
-        return 2
+        return cli.report_error(COMMAND, error)
     for timing in timings:
         print(f"group {timing['group']}: {timing['members']} members in one program, "
               f"{timing['seconds']:.0f} s")
@@ -147,8 +149,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         start_devices(distributed=args.distributed)
     except DeviceError as error:
-        print(f"train.py: error: {error}", file=sys.stderr)
-        return 2
+        return cli.report_error(COMMAND, error)
     from uavdef_jax.config import ConfigError
     from uavdef_jax.rundir import RunDirError
     from uavdef_jax.training.checkpoint import CheckpointError
@@ -162,19 +163,16 @@ def main(argv: list[str] | None = None) -> int:
     try:
         overrides += _devices_override(args, overrides)
     except ConfigError as error:
-        print(f"train.py: error: {error}", file=sys.stderr)
-        return 2
+        return cli.report_error(COMMAND, error)
     if args.sweep is not None:
         if args.config is not None or args.seed is not None:
-            print("train.py: error: --sweep takes its base config and seeds from the sweep "
-                  "file; drop --config and --seed (--seeds replaces the file's seeds)",
-                  file=sys.stderr)
-            return 2
+            return cli.report_error(COMMAND, "--sweep takes its base config and seeds from the "
+                                    "sweep file; drop --config and --seed (--seeds replaces "
+                                    "the file's seeds)")
         if args.distributed:
-            print("train.py: error: --sweep does not run --distributed yet; train the sweep "
-                  "on one host (its members and --devices share that host's devices)",
-                  file=sys.stderr)
-            return 2
+            return cli.report_error(COMMAND, "--sweep does not run --distributed yet; train the "
+                                    "sweep on one host (its members and --devices share that "
+                                    "host's devices)")
         return _run_sweep(args, overrides)
     config_path = args.config or DEFAULT_CONFIG
     try:
@@ -185,8 +183,7 @@ def main(argv: list[str] | None = None) -> int:
         result = run_training(config, run_dir, resume=args.resume, progress=not args.no_progress,
                               seeds=args.seeds)
     except (ConfigError, CheckpointError, RunDirError, DeviceError) as error:
-        print(f"train.py: error: {error}", file=sys.stderr)
-        return 2
+        return cli.report_error(COMMAND, error)
     rows = result.seed_rows or ([result.last_row] if result.last_row else [])
     for seed, row in zip(args.seeds or [config.train.seed], rows, strict=False):
         print(f"seed {seed}: trained {row['env_steps']} env steps ({row['agent_steps']} agent "

@@ -8,7 +8,6 @@ eval, and trajectories and a GIF of the policy's greedy episodes.
 
 from __future__ import annotations
 
-import csv
 import json
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -20,9 +19,11 @@ from uavdef_jax.baselines import Policy
 from uavdef_jax.env.environment import UAVDefenseEnv
 from uavdef_jax.env.params import EnvParams
 from uavdef_jax.env.reward import ENEMY_DESTROYED
+from uavdef_jax.evaluation.outputs import check_output_dir
 from uavdef_jax.evaluation.policies import LoadedPolicy, load_policy_or_best
 from uavdef_jax.evaluation.rollouts import ParametricPolicy, Trajectory, record_episode
 from uavdef_jax.evaluation.stats import GUIDANCE_NAMES
+from uavdef_jax.files import write_text_atomically
 from uavdef_jax.rundir import METRICS_FILE, seed_dirs
 from uavdef_jax.viz import plot_trajectory
 from uavdef_jax.viz.animation import animate_trajectory
@@ -57,7 +58,7 @@ def load_sweep_metrics(sweep: Path) -> MetricsBySeed:
         path = run_dir / METRICS_FILE
         try:
             metrics = load_metrics(path)
-        except (OSError, ValueError, TypeError, csv.Error) as error:
+        except (OSError, ValueError) as error:
             raise ValueError(f"cannot read the metrics of seed {seed} ({str(path)!r}): "
                              f"{error}") from None
         missing = [name for name in REQUIRED_COLUMNS if name not in metrics]
@@ -133,7 +134,7 @@ def _learning_figures(metrics_by_seed: MetricsBySeed, out: Path) -> list[Path]:
     paths += [save_figure(plot_layer_stats(first, network, title=f"seed {first_seed}: "),
                           out / f"layer_stats_{network}.png") for network in NETWORKS]
     table = out / "time_to_threshold.md"
-    table.write_text(threshold_table(metrics_by_seed))
+    write_text_atomically(table, threshold_table(metrics_by_seed))
     return [*paths, table]
 
 
@@ -161,12 +162,17 @@ def make_figures(sweep: Path, policy_dir: Path, sweep_eval: Path, out: Path,
 
     `policy_dir` is a policy dir (`uavdef_jax.export`) or a run dir (its best
     policy, `best_policy/`). Each trajectory is the first win among
-    `search_keys` episodes (`find_episode`).
+    `search_keys` episodes (`find_episode`). In `out` only the files of the
+    figures command's doc are written (replacing files of those names); `out`
+    must not be a file, a policy dir or inside one, or inside a run's
+    checkpoints/ or best_policy/ (`check_output_dir`).
 
     A missing `sweep_eval` file skips `swarm_size.png` and calls `note` with
     the reason. Raises ValueError, RunDirError, ConfigError or CheckpointError
-    on a missing or invalid input, before any figure is written.
+    on a missing or invalid input or a refused `out`, before any figure is
+    written, and OSError for a path the OS refuses (a name too long).
     """
+    check_output_dir(out, "figures")
     metrics_by_seed = load_sweep_metrics(sweep)
     evaluation = load_sweep_eval(sweep_eval)
     swarm_figure = None if evaluation is None else plot_swarm_size(evaluation)

@@ -11,6 +11,8 @@ one config compiles the rollout once.
 from __future__ import annotations
 
 import dataclasses
+import hashlib
+import warnings
 from pathlib import Path
 from typing import Any, NamedTuple
 
@@ -35,6 +37,43 @@ from uavdef_jax.training.checkpoint import (
     resolve_checkpoint,
     restore_policy,
 )
+
+# The key of config.yaml's checksum in an exported policy's `meta["checksums"]`, beside
+# the actor's array checksums ("policy").
+CONFIG_CHECKSUM = CONFIG_FILE
+SHOWN_DIGITS = 16  # of a sha256 in a message
+
+
+class UncheckedPolicyWarning(UserWarning):
+    """A policy dir exported before config checksums: its config.yaml cannot be checked."""
+
+
+def config_checksum(data: bytes) -> str:
+    """The sha256 (64 hex digits) of config.yaml's bytes as exported."""
+    return hashlib.sha256(data).hexdigest()
+
+
+def check_policy_config(path: Path, meta: dict[str, Any]) -> None:
+    """Check that policy dir `path`'s config.yaml is the one exported with its actor.
+
+    Its sha256 must equal `meta["checksums"]["config.yaml"]` (written by the export).
+    A policy dir exported without it loads with an `UncheckedPolicyWarning`.
+
+    Raises CheckpointError if config.yaml was changed after the export.
+    """
+    saved = meta.get("checksums", {}).get(CONFIG_CHECKSUM)
+    if saved is None:
+        warnings.warn(UncheckedPolicyWarning(
+            f"policy dir {str(path)!r} was exported without the checksum of its "
+            f"{CONFIG_FILE}, so a {CONFIG_FILE} edited since cannot be noticed; re-export it "
+            f"from its run (uavdef-export) to have it checked"), stacklevel=3)
+        return
+    found = config_checksum((path / CONFIG_FILE).read_bytes())
+    if found != saved:
+        raise CheckpointError(
+            f"{CONFIG_FILE} of policy dir {str(path)!r} does not match the one exported with "
+            f"its actor (checksum {found[:SHOWN_DIGITS]}..., exported "
+            f"{saved[:SHOWN_DIGITS]}...): it was edited after export; re-export the policy")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -81,12 +120,12 @@ def restore_actor(agent: DDPG, params: EnvParams, path: Path) -> Params:
     return restore_policy(path, template)
 
 
-def _load(config: Config, source: Path, path: Path) -> LoadedPolicy:
+def _load(config: Config, source: Path, path: Path, meta: dict[str, Any]) -> LoadedPolicy:
     params = config.env.make_params()
     agent = make_ddpg(config.agent, (params.accel_tangential_max, params.accel_normal_max),
                       num_neighbours=params.num_neighbours)
     actor_params = restore_actor(agent, params, path)
-    return LoadedPolicy(config, agent, actor_params, path, read_meta(path), source)
+    return LoadedPolicy(config, agent, actor_params, path, meta, source)
 
 
 def load_policy(path: str | Path) -> LoadedPolicy:
@@ -94,11 +133,13 @@ def load_policy(path: str | Path) -> LoadedPolicy:
 
     `path` holds `config.yaml` and `policy/` (an orbax checkpoint with the
     actor parameters and its metadata). The actor maps observations [..., 34]
-    to actions [..., 2] in units/s^2 at any swarm size.
+    to actions [..., 2] in units/s^2 at any swarm size. Its config.yaml must be
+    the one exported (`check_policy_config`; a policy dir exported without that
+    checksum loads with an `UncheckedPolicyWarning`).
 
     Raises:
-        CheckpointError: `path` is not a policy dir, or its policy is partial,
-            corrupt or does not fit its config.
+        CheckpointError: `path` is not a policy dir, its config.yaml was edited after
+            the export, or its policy is partial, corrupt or does not fit its config.
         ConfigError: its config.yaml is invalid.
     """
     path = Path(path)
@@ -107,7 +148,9 @@ def load_policy(path: str | Path) -> LoadedPolicy:
         found = "does not exist" if not path.is_dir() else f"lacks {missing}"
         raise CheckpointError(f"{str(path)!r} is not a policy dir written by `python -m "
                               f"uavdef_jax.export` (config.yaml and policy/): it {found}")
-    return _load(load_config(path / CONFIG_FILE), path, path / POLICY_DIR)
+    meta = read_meta(path / POLICY_DIR)
+    check_policy_config(path, meta)
+    return _load(load_config(path / CONFIG_FILE), path, path / POLICY_DIR, meta)
 
 
 def load_run_policy(run_dir: str | Path, checkpoint: str | Path | None = None) -> LoadedPolicy:
@@ -118,7 +161,9 @@ def load_run_policy(run_dir: str | Path, checkpoint: str | Path | None = None) -
         CheckpointError: no, partial or incompatible checkpoint.
     """
     run_dir = Path(run_dir)
-    return _load(load_run_config(run_dir), run_dir, resolve_checkpoint(run_dir, checkpoint))
+    config = load_run_config(run_dir)
+    path = resolve_checkpoint(run_dir, checkpoint)
+    return _load(config, run_dir, path, read_meta(path))
 
 
 def load_evaluated_policy(run_dir: str | Path | None,

@@ -3,9 +3,10 @@
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 from typing import Any
+
+from uavdef_jax.files import write_json_atomically
 
 
 def positive_int(text: str) -> int:
@@ -33,8 +34,9 @@ def format_summary(policy: str, summary: dict) -> str:
 
 
 def write_json(path: str | Path, data: Any) -> Path:
-    """Write `data` as indented JSON, creating the parent directories."""
+    """Replace `path` with `data` as indented JSON in one step (`write_json_atomically`),
+    creating the parent directories."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(data, indent=2))
+    write_json_atomically(path, data)
     return path

@@ -9,7 +9,6 @@ training curves in `figures/`. `evaluate_baseline` plays a baseline alone
 
 from __future__ import annotations
 
-import shutil
 import time
 from collections.abc import Sequence
 from pathlib import Path
@@ -21,6 +20,7 @@ from uavdef_jax.baselines import POLICIES, Policy, get_policy, require_paper_obs
 from uavdef_jax.env.environment import UAVDefenseEnv
 from uavdef_jax.env.params import EnvParams
 from uavdef_jax.evaluation.keys import evaluation_keys
+from uavdef_jax.evaluation.outputs import check_output_dir
 from uavdef_jax.evaluation.policies import LoadedPolicy, load_evaluated_policy
 from uavdef_jax.evaluation.report import write_json
 from uavdef_jax.evaluation.rollouts import ParametricPolicy, record_episode, run_episodes
@@ -54,15 +54,15 @@ VERDICTS = {
 def output_dir(loaded: LoadedPolicy, out_dir: str | Path | None = None) -> Path:
     """Where an evaluation of `loaded` writes: `out_dir`, else its run dir or EVAL_ROOT/<name>.
 
-    Raises ValueError if that is inside a policy dir (which stays as exported).
+    Raises RunDirError if that is a file, a policy dir or inside one (a policy dir
+    stays as exported), or inside a run's checkpoints/ or best_policy/
+    (`check_output_dir`).
     """
-    policy_dir = is_policy_dir(loaded.source)
     if out_dir is None:
+        policy_dir = is_policy_dir(loaded.source)
         out_dir = EVAL_ROOT / loaded.source.resolve().name if policy_dir else loaded.source
     out_dir = Path(out_dir)
-    if policy_dir and out_dir.resolve().is_relative_to(loaded.source.resolve()):
-        raise ValueError(f"output dir {str(out_dir)!r} is inside the policy dir "
-                         f"{str(loaded.source)!r}, which stays as exported; choose another --out")
+    check_output_dir(out_dir, "evaluate")
     return out_dir
 
 
@@ -94,8 +94,9 @@ def evaluate_run(run_dir: str | Path | None, num_uavs: int | None = None,
             latest); without `run_dir`, a policy dir written by `uavdef_jax.export`.
         figures: also write the trajectory, training-curve and parameter figures.
         baselines: names from `POLICIES` to compare with (default: all of them).
-        out_dir: where to write (default: `output_dir`: the run dir, or
-            `EVAL_ROOT/<policy dir name>`; never inside a policy dir).
+        out_dir: the dir to write eval.json, eval_<num_uavs>uav.json and figures/ into
+            (default: `output_dir`: the run dir, or `EVAL_ROOT/<policy dir name>`); never
+            a file, inside a policy dir, or inside a run's checkpoints/ or best_policy/.
         num_devices: split the episodes over this many devices (the same results).
 
     Returns:
@@ -105,10 +106,11 @@ def evaluate_run(run_dir: str | Path | None, num_uavs: int | None = None,
         the settings, `files` written and `notes` on anything skipped.
 
     Raises:
-        RunDirError, ConfigError: no usable run in `run_dir` and no policy dir.
+        RunDirError, ConfigError: no usable run in `run_dir` and no policy dir, or
+            an `out_dir` that `output_dir` refuses.
         CheckpointError: no, partial or incompatible checkpoint or policy dir.
-        ValueError: `num_uavs` outside 1..64, `episodes` < 1, an unknown baseline
-            or `out_dir` inside a policy dir.
+        ValueError: `num_uavs` outside 1..64, `episodes` < 1 or an unknown baseline.
+        OSError: a path the OS refuses (a name too long), or a failed write.
     """
     baseline_policies = {name: get_policy(name) for name in
                          (POLICIES if baselines is None else baselines)}
@@ -158,7 +160,7 @@ def evaluate_run(run_dir: str | Path | None, num_uavs: int | None = None,
     eval_path, copy_path = out_dir / EVAL_FILE, out_dir / eval_copy_file(num_uavs)
     result["files"] += [str(eval_path), str(copy_path)]
     write_json(eval_path, result)
-    shutil.copyfile(eval_path, copy_path)
+    write_json(copy_path, result)
     return result
 
 

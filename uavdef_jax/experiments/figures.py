@@ -13,8 +13,11 @@ policy dir written by `uavdef_jax.export` or a run dir (its best policy,
 seed), `trajectory_<5|30>uav_<pure_pursuit|collision_course>.png` (Figs.
 22-23), `swarm_size.png` (from the sweep eval JSON; skipped with a note when
 that file does not exist), `episode_5uav.gif` and `time_to_threshold.md`
-(when each seed's greedy success first reached 95% and 99%). Exits with code
-2 and the reason on stderr on missing or invalid inputs.
+(when each seed's greedy success first reached 95% and 99%). It writes only
+these names into `--out` (default `docs/figures`), replacing files of the same
+names; an `--out` that is a file, a policy dir or inside one, or inside a run's
+`checkpoints/` or `best_policy/` is refused. On missing or invalid inputs it
+prints one line `uavdef-figures: error: ...` and exits with code 2.
 """
 
 from __future__ import annotations
@@ -23,16 +26,20 @@ import argparse
 import sys
 from pathlib import Path
 
+from uavdef_jax import cli
 from uavdef_jax.config import ConfigError
 from uavdef_jax.evaluation.paper_figures import SEARCH_KEYS, make_figures
+from uavdef_jax.evaluation.policies import UncheckedPolicyWarning
 from uavdef_jax.evaluation.report import positive_int
 from uavdef_jax.rundir import SEED_DIR_PREFIX, SWEEP_EVAL_FILE, RunDirError
 from uavdef_jax.training.checkpoint import CheckpointError
 
+COMMAND = "uavdef_jax.experiments.figures"
+
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     """The command line; argparse exits with code 2 on a malformed one."""
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = cli.parser(COMMAND, __doc__)
     parser.add_argument("--sweep", type=Path, required=True,
                         help=f"a multi-seed sweep dir ({SEED_DIR_PREFIX}<seed>/ run dirs)")
     parser.add_argument("--policy", type=Path, required=True,
@@ -41,7 +48,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--sweep-eval", type=Path, default=None,
                         help=f"swarm-size evaluation JSON (default: <sweep>/{SWEEP_EVAL_FILE})")
     parser.add_argument("--out", type=Path, default=Path("docs/figures"),
-                        help="output dir (default: docs/figures)")
+                        help="output dir (default: docs/figures); only the figures listed "
+                             "above are written there")
     parser.add_argument("--episode-seed", type=int, default=0,
                         help="PRNG seed of the recorded episodes")
     parser.add_argument("--search-keys", type=positive_int, default=SEARCH_KEYS,
@@ -55,12 +63,12 @@ def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     sweep_eval = args.sweep_eval or args.sweep / SWEEP_EVAL_FILE
     try:
-        paths = make_figures(args.sweep, args.policy, sweep_eval, args.out, args.episode_seed,
-                             args.search_keys,
-                             note=lambda text: print(f"note: {text}", file=sys.stderr))
-    except (ValueError, RunDirError, ConfigError, CheckpointError) as error:
-        print(f"error: {error}", file=sys.stderr)
-        return 2
+        with cli.reporting_warnings(COMMAND, UncheckedPolicyWarning):
+            paths = make_figures(args.sweep, args.policy, sweep_eval, args.out,
+                                 args.episode_seed, args.search_keys,
+                                 note=lambda text: print(f"note: {text}", file=sys.stderr))
+    except (ValueError, RunDirError, ConfigError, CheckpointError, OSError) as error:
+        return cli.report_error(COMMAND, error)
     print("wrote " + ", ".join(str(path) for path in paths))
     return 0
 

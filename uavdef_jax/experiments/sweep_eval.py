@@ -9,7 +9,8 @@ seed's greedy policy plays the same `--episodes` episodes at every swarm size
 (zero-shot for sizes it was not trained with); the baselines play them once.
 Writes `<run-dir>/sweep_eval.json` and prints a Markdown table. Sizes evaluated
 by an earlier call (with the same seeds, checkpoint and evaluation seed) stay in
-the file, so sizes can be evaluated with different numbers of episodes.
+the file, so sizes can be evaluated with different numbers of episodes. On bad
+input it prints one line `uavdef-sweep-eval: error: ...` and exits with 2.
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ import argparse
 import sys
 from pathlib import Path
 
+from uavdef_jax import cli
 from uavdef_jax.baselines import POLICIES
 from uavdef_jax.config import ConfigError
 from uavdef_jax.devices import DeviceError, start_devices
@@ -26,10 +28,12 @@ from uavdef_jax.evaluation.sweep_eval import LATEST, evaluate_sweep, format_tabl
 from uavdef_jax.rundir import SWEEP_EVAL_FILE, RunDirError
 from uavdef_jax.training.checkpoint import BEST, CheckpointError
 
+COMMAND = "uavdef_jax.experiments.sweep_eval"
+
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     """The command line; argparse exits with code 2 on a malformed one."""
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = cli.parser(COMMAND, __doc__)
     parser.add_argument("--run-dir", type=Path, required=True,
                         help="dir of seed_<s>/ runs (train.py --seeds)")
     parser.add_argument("--num-uavs", type=positive_int, nargs="+", default=[5],
@@ -55,9 +59,9 @@ def main(argv: list[str] | None = None) -> int:
         result = evaluate_sweep(args.run_dir, args.num_uavs, args.episodes, seed=args.seed,
                                 checkpoint=args.checkpoint, baselines=args.baselines,
                                 num_devices=args.devices)
-    except (ConfigError, CheckpointError, RunDirError, DeviceError, ValueError) as error:
-        print(f"error: {error}", file=sys.stderr)
-        return 2
+    except (ConfigError, CheckpointError, RunDirError, DeviceError, ValueError,
+            OSError) as error:
+        return cli.report_error(COMMAND, error)
     print(format_table(result))
     print(f"wrote {Path(args.run_dir) / SWEEP_EVAL_FILE}")
     return 0

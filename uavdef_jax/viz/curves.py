@@ -8,6 +8,7 @@ writes one to disk.
 
 from __future__ import annotations
 
+import csv
 import re
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -48,14 +49,24 @@ def _number(cell: Any) -> float:
 def load_metrics(path: str | Path) -> dict[str, np.ndarray]:
     """The columns of a `metrics.csv` file (see `metrics_columns`).
 
-    Raises FileNotFoundError if the file does not exist, ValueError if it has no rows.
+    Raises FileNotFoundError if the file does not exist, ValueError if it is not CSV,
+    has no rows, has a row with more cells than its header names, or a cell that is
+    not a number.
     """
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"metrics file {str(path)!r} does not exist")
-    rows = MetricsLog(path).rows()
+    try:
+        rows = MetricsLog(path).rows()
+    except csv.Error as error:
+        raise ValueError(f"metrics file {str(path)!r} is not valid CSV: {error}") from None
     if not rows:
         raise ValueError(f"metrics file {str(path)!r} holds no rows")
+    for number, row in enumerate(rows, start=2):
+        if None in row:  # csv.DictReader files the cells beyond the header under None
+            raise ValueError(f"metrics file {str(path)!r}: line {number} has "
+                             f"{len(row) - 1 + len(row[None])} cells, more than the "
+                             f"{len(row) - 1} columns of its header")
     return metrics_columns(rows)
 
 
