@@ -18,8 +18,18 @@ from typing import Any, Literal
 import yaml
 from flax.core import FrozenDict
 
+from uavdef_jax.checks import (
+    INT32_MAX,
+    SEED_LIMIT,
+    SEED_RANGE,
+    SEED_REASON,
+    float32_problem,
+    parse_number,
+    short_repr,
+    tree_problem,
+)
 from uavdef_jax.env.environment import make_params
-from uavdef_jax.env.params import EnvParams
+from uavdef_jax.env.params import EnvParams, convert_overrides
 
 
 class ConfigError(ValueError):
@@ -319,86 +329,127 @@ _NON_NEGATIVE = {
     "agent.max_grad_norm", "replay.alpha",
     "agent.target_noise_sigma", "agent.target_noise_clip", "agent.actor_preactivation_penalty",
     "replay.b", "replay.beta_start", "replay.beta_end", "train.replay_ratio",
-    "train.warmup_env_steps", "train.seed", "train.greedy_eval_episodes",
+    "train.warmup_env_steps", "train.greedy_eval_episodes",
 }
 _UNIT_INTERVAL = {"agent.gamma", "agent.target_sliding_factor", "agent.noise_final_fraction",
                   "agent.lr_final_fraction", "agent.policy_average",
                   "replay.beta_start", "replay.beta_end"}
-
-
-def _yaml_exponent_float(value: Any) -> Any:
-    """`1e-3` as a float: YAML 1.1 (PyYAML) reads exponents without a dot as strings."""
-    if isinstance(value, str):
-        try:
-            return float(value)
-        except ValueError:
-            return value
-    return value
+# (2048, 256) the most episodes an evaluation plays, in one batch (the paper's plays 10000)
+MAX_EPISODES = 2**24
+# The largest value of each integer field (the default in brackets): far beyond any run,
+# and within int32 where the value is an array dimension or meets an int32 counter.
+_MAXIMUM = {
+    # (100-300) a 65536 x 65536 float32 layer alone is 16 GiB
+    "agent.actor_hidden": 2**16, "agent.critic_hidden": 2**16,
+    # (10, 1) compared with the int32 count of updates (the period is traced as int32)
+    "agent.target_update_period": INT32_MAX, "agent.policy_delay": INT32_MAX,
+    # (1) the train state holds the last n steps of every env slot; an episode is 400 cycles
+    "agent.n_step": 1000,
+    "agent.critic_bins": 2**12,  # (0; 51 in docs/tuning.md) the critic's output width
+    # (2**20) about 320 bytes a transition: 2**30 is 340 GB; the sum tree's 2 * 2**30
+    # nodes are the most that int32 indices reach
+    "replay.capacity": 2**30,
+    "replay.batch_size": 2**20,  # (256) transitions per gradient update
+    "train.num_envs": 2**20,  # (4096) env slots stepped in parallel
+    # (1e6-5e8) 2**50 env steps take 3.5 years at 10 million env steps per second
+    "train.total_env_steps": 2**50, "train.warmup_env_steps": 2**50,
+    "train.steps_per_iteration": 2**16,  # (1) the steps of one scan between updates
+    # (40, 10, 1) a metrics row (and maybe a checkpoint) per chunk
+    "train.num_chunks": 2**20, "train.checkpoint_every_chunks": 2**20,
+    "train.greedy_eval_every_chunks": 2**20,
+    "train.keep_checkpoints": 1000,  # (2) each holds the whole replay buffer
+    "train.eval_episodes": MAX_EPISODES, "train.greedy_eval_episodes": MAX_EPISODES,
+    "train.num_devices": 2**16,  # (1) the largest accelerator pods have some 10**4 chips
+}
+# A config or sweep file is a few kB (the largest shipped one 3.2 kB) of at most a few
+# hundred values (132) nested a few levels (4).
+MAX_FILE_BYTES = 2**18
+MAX_TREE_VALUES = 5000
+MAX_TREE_DEPTH = 20
 
 
 def _check_type(name: str, value: Any, annotation: Any) -> Any:
-    """`value` converted to `annotation` (int, float, bool, str, Literal, tuple[int, ...])."""
+    """`value` converted to `annotation` (int, float, bool, str, Literal, tuple[int, ...],
+    the `EnvParams` overrides' Mapping); ConfigError naming `name` if it is not one."""
     origin = typing.get_origin(annotation)
+    shown = short_repr(value)
     if origin is Literal:
-        if value not in typing.get_args(annotation):
-            raise ConfigError(f"{name}={value!r} is invalid: choose one of "
-                              f"{list(typing.get_args(annotation))}")
-        return value
+        if isinstance(value, str) and value in typing.get_args(annotation):
+            return value
+        raise ConfigError(f"{name}={shown} is invalid: choose one of "
+                          f"{list(typing.get_args(annotation))}")
     if origin is tuple:
         if not isinstance(value, Sequence) or isinstance(value, str) or not value:
-            raise ConfigError(f"{name}={value!r} is invalid: expected a non-empty list of integers")
+            raise ConfigError(f"{name}={shown} is invalid: expected a non-empty list of integers")
         return tuple(_check_type(f"{name}[{i}]", v, int) for i, v in enumerate(value))
     if annotation is bool:
         if not isinstance(value, bool):
-            raise ConfigError(f"{name}={value!r} is invalid: expected true or false")
+            raise ConfigError(f"{name}={shown} is invalid: expected true or false")
         return value
     if annotation is int:
         if isinstance(value, bool) or not isinstance(value, int):
-            raise ConfigError(f"{name}={value!r} is invalid: expected an integer")
+            raise ConfigError(f"{name}={shown} is invalid: expected an integer")
         return value
     if annotation is float:
-        value = _yaml_exponent_float(value)
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise ConfigError(f"{name}={value!r} is invalid: expected a number")
-        if value != value or value in (float("inf"), float("-inf")):
-            raise ConfigError(f"{name}={value!r} is invalid: expected a finite number")
-        return float(value)
+        number = parse_number(value)
+        if number is None:
+            raise ConfigError(f"{name}={shown} is invalid: expected a number")
+        problem = float32_problem(number)
+        if problem:
+            raise ConfigError(f"{name}={shown} is invalid: {problem}")
+        return float(number)
     if annotation is str:
         if not isinstance(value, str):
-            raise ConfigError(f"{name}={value!r} is invalid: expected a string")
+            raise ConfigError(f"{name}={shown} is invalid: expected a string")
         return value
     if origin is Mapping:
         if not isinstance(value, Mapping):
-            raise ConfigError(f"{name}={value!r} is invalid: expected a mapping")
-        return FrozenDict({k: tuple(v) if isinstance(v, list) else v for k, v in value.items()})
+            raise ConfigError(f"{name}={shown} is invalid: expected a mapping")
+        try:
+            return FrozenDict(convert_overrides(value))
+        except ValueError as error:
+            raise ConfigError(f"{name}: {error}") from None
     raise TypeError(f"unsupported config annotation {annotation!r} for {name}")
 
 
 def _check_range(name: str, value: Any) -> None:
+    if name == "train.seed" and not 0 <= value < SEED_LIMIT:
+        raise ConfigError(f"{name}={short_repr(value)} is invalid: expected {SEED_RANGE} "
+                          f"({SEED_REASON})")
+    largest = max(value) if isinstance(value, tuple) else value
+    if name in _MAXIMUM and largest > _MAXIMUM[name]:
+        shown = short_repr(list(value) if isinstance(value, tuple) else value)
+        raise ConfigError(f"{name}={shown} is invalid: must be <= {_MAXIMUM[name]}")
     if name in _POSITIVE and value <= 0:
-        raise ConfigError(f"{name}={value!r} is invalid: must be > 0")
+        raise ConfigError(f"{name}={short_repr(value)} is invalid: must be > 0")
     if name in _NON_NEGATIVE and value < 0:
-        raise ConfigError(f"{name}={value!r} is invalid: must be >= 0")
+        raise ConfigError(f"{name}={short_repr(value)} is invalid: must be >= 0")
     if name in _UNIT_INTERVAL and not 0 <= value <= 1:
-        raise ConfigError(f"{name}={value!r} is invalid: must be in [0, 1]")
+        raise ConfigError(f"{name}={short_repr(value)} is invalid: must be in [0, 1]")
     if name in ("agent.actor_hidden", "agent.critic_hidden") and min(value) < 1:
-        raise ConfigError(f"{name}={list(value)!r} is invalid: widths must be >= 1")
+        raise ConfigError(f"{name}={short_repr(list(value))} is invalid: widths must be >= 1")
     if name == "agent.noise_correlation" and not 0 <= value < 1:
-        raise ConfigError(f"{name}={value!r} is invalid: must be in [0, 1)")
+        raise ConfigError(f"{name}={short_repr(value)} is invalid: must be in [0, 1)")
     if name == "replay.staging_keep_fraction" and not 0 < value <= 1:
-        raise ConfigError(f"{name}={value!r} is invalid: must be in (0, 1]")
+        raise ConfigError(f"{name}={short_repr(value)} is invalid: must be in (0, 1]")
+
+
+def _unknown_names(given: Any, known: Sequence[str]) -> list[Any]:
+    """The keys of `given` that are not in `known`, sorted (keys of any type: YAML's)."""
+    return sorted((k for k in given if k not in known), key=repr)
 
 
 def _build_section(section: str, cls: type, raw: Any) -> Any:
     if raw is None:
         raw = {}
     if not isinstance(raw, Mapping):
-        raise ConfigError(f"section {section!r} must be a mapping, got {raw!r}")
+        raise ConfigError(f"section {section!r} must be a mapping, got {short_repr(raw)}")
     hints = typing.get_type_hints(cls)
     known = [f.name for f in dataclasses.fields(cls)]
-    unknown = sorted(set(raw) - set(known))
+    unknown = _unknown_names(raw, known)
     if unknown:
-        raise ConfigError(f"unknown key(s) {[f'{section}.{k}' for k in unknown]}; "
+        named = [f"{section}.{k}" if isinstance(k, str) else k for k in unknown]
+        raise ConfigError(f"unknown key(s) {short_repr(named, 200)}; "
                           f"known keys of {section!r}: {known}")
     values = {}
     for key, value in raw.items():
@@ -422,6 +473,7 @@ def _check_consistency(config: Config) -> Config:
         raise ConfigError(
             f"train.warmup_env_steps={config.train.warmup_env_steps} is invalid: it leaves no "
             f"env steps for learning (total_env_steps={config.train.total_env_steps})")
+    _check_int32_counts(config)
     agent = config.agent
     observation_mode = env_params.observation_mode
     if agent.observation_features == "body_frame" and observation_mode != "paper":
@@ -462,6 +514,28 @@ def _check_consistency(config: Config) -> Config:
             f"{config.replay.batch_size}")
     _check_divisible_by_devices(config)
     return config
+
+
+def _check_int32_counts(config: Config) -> None:
+    """The run's counts that the program holds in int32 (the iteration, an iteration's
+    transitions, the updates) must fit it; each field's own bound cannot see products."""
+    train = config.train
+    if config.num_iterations > INT32_MAX:
+        raise ConfigError(
+            f"train.total_env_steps={train.total_env_steps} is invalid: it makes "
+            f"{config.num_iterations} iterations of num_envs * steps_per_iteration = "
+            f"{train.num_envs * train.steps_per_iteration} env steps, more than the int32 "
+            f"iteration counter holds ({INT32_MAX})")
+    if config.transitions_per_iteration > INT32_MAX:
+        raise ConfigError(
+            f"train.num_envs={train.num_envs} is invalid: an iteration collects num_envs * "
+            f"steps_per_iteration * num_uavs = {config.transitions_per_iteration} "
+            f"transitions, more than an int32 count holds ({INT32_MAX})")
+    if config.num_updates > INT32_MAX:
+        raise ConfigError(
+            f"train.replay_ratio={train.replay_ratio} is invalid: the run would do "
+            f"{config.num_updates} gradient updates, more than the int32 update count holds "
+            f"({INT32_MAX})")
 
 
 def _device_shares(config: Config) -> dict[str, int]:
@@ -530,10 +604,12 @@ def config_from_dict(raw: Any) -> Config:
     if raw is None:
         raw = {}
     if not isinstance(raw, Mapping):
-        raise ConfigError(f"a config must be a mapping of sections {list(SECTIONS)}, got {raw!r}")
-    unknown = sorted(set(raw) - set(SECTIONS))
+        raise ConfigError(f"a config must be a mapping of sections {list(SECTIONS)}, "
+                          f"got {short_repr(raw)}")
+    unknown = _unknown_names(raw, list(SECTIONS))
     if unknown:
-        raise ConfigError(f"unknown section(s) {unknown}; known sections: {list(SECTIONS)}")
+        raise ConfigError(f"unknown section(s) {short_repr(unknown, 200)}; known sections: "
+                          f"{list(SECTIONS)}")
     sections = {name: _build_section(name, cls, raw.get(name)) for name, cls in SECTIONS.items()}
     config = _check_consistency(Config(**sections))
     for problem in learning_budget_problems(config):
@@ -583,23 +659,117 @@ def config_differences(saved: dict, expected: dict) -> list[str]:
     return keys
 
 
+class _TooLarge(Exception):
+    """A YAML document nests deeper than `MAX_TREE_DEPTH` or holds more than
+    `MAX_TREE_VALUES` nodes (raised while it is read, so reading stops there)."""
+
+
+class _BoundedLoader(yaml.SafeLoader):
+    """PyYAML's safe loader, which stops reading a document at its `MAX_TREE_VALUES`-th
+    node or `MAX_TREE_DEPTH` levels deep. The pure-Python reader takes some 60 us a node
+    (a minute for a 1 MB list, 0.8 s for 5000 values), quadratic time in the depth (4 s for 1000 nested lists),
+    and its recursive composer ends deep documents in a RecursionError."""
+
+    depth = 0
+    nodes = 0
+
+    def _too_large(self, what: str) -> _TooLarge:
+        return _TooLarge(f"{what} (reading stopped at line {self.get_mark().line + 1})")
+
+    def fetch_flow_collection_start(self, token_class: Any) -> None:
+        """Stops scanning at a `[` or `{` `MAX_TREE_DEPTH` levels deep: the scanner
+        looks ahead to the end of every open flow collection (a key may follow it)."""
+        if self.flow_level >= MAX_TREE_DEPTH:
+            raise self._too_large(f"nests values more than {MAX_TREE_DEPTH} levels deep")
+        super().fetch_flow_collection_start(token_class)
+
+    def compose_node(self, parent: Any, index: Any) -> Any:
+        self.depth += 1
+        self.nodes += 1
+        try:
+            if self.depth > MAX_TREE_DEPTH:
+                raise self._too_large(f"nests values more than {MAX_TREE_DEPTH} levels deep")
+            if self.nodes > MAX_TREE_VALUES:
+                raise self._too_large(f"holds more than {MAX_TREE_VALUES} values")
+            return super().compose_node(parent, index)
+        finally:
+            self.depth -= 1
+
+
+def parse_yaml(text: str) -> Any:
+    """`yaml.safe_load(text)`, refused when it cannot be a config's value or is too large.
+
+    Raises:
+        ValueError: a reason that follows the name of what was parsed (``is not valid
+            YAML: …``, ``holds a value that PyYAML cannot convert (…)``, ``holds more than
+            5000 values …``), whatever PyYAML raised (its ValueError for an integer of
+            more than 4300 digits, or a date such as 2001-13-01).
+    """
+    try:
+        tree = yaml.load(text, Loader=_BoundedLoader)  # noqa: S506 (a SafeLoader)
+    except _TooLarge as error:
+        raise ValueError(str(error)) from None
+    except yaml.YAMLError as error:
+        raise ValueError(f"is not valid YAML: {error}") from None
+    except ValueError as error:
+        raise ValueError(f"holds a value that PyYAML cannot convert ({error})") from None
+    problem = tree_problem(tree, MAX_TREE_VALUES, MAX_TREE_DEPTH)
+    if problem:
+        raise ValueError(problem)
+    return tree
+
+
+def read_yaml(path: str | Path, what: str = "config",
+              error: type[ConfigError] = ConfigError) -> Any:
+    """The YAML tree of the file `path` (at most `MAX_FILE_BYTES`, then `parse_yaml`).
+
+    Raises:
+        `error`: the file is missing, unreadable, too large, not UTF-8 text, not YAML or
+            too large a tree; the message names it as `what` (``config``, ``sweep``...).
+    """
+    name = f"{what} {str(path)!r}"
+    try:
+        with open(path, "rb") as handle:
+            data = handle.read(MAX_FILE_BYTES + 1)
+    except OSError as problem:
+        raise error(f"cannot read {name}: {problem.strerror}") from None
+    if len(data) > MAX_FILE_BYTES:
+        raise error(f"{name} is larger than {MAX_FILE_BYTES} bytes; a {what} file is a few kB")
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as problem:
+        raise error(f"{name} is not UTF-8 text ({problem.reason} at byte "
+                    f"{problem.start})") from None
+    try:
+        return parse_yaml(text)
+    except ValueError as problem:
+        raise error(f"{name} {problem}") from None
+
+
 def apply_overrides(raw: Mapping[str, Any], overrides: Sequence[str]) -> dict[str, Any]:
     """`raw` with ``section.key=value`` overrides applied (value parsed as YAML)."""
-    result = {name: dict(raw.get(name) or {}) for name in raw}
+    result = {name: dict(section) if isinstance(section, Mapping) else section
+              for name, section in raw.items()}
     for item in overrides:
+        shown = short_repr(item, 120)
         path, sep, text = item.partition("=")
         parts = path.strip().split(".")
         if not sep or len(parts) < 2 or not all(parts):
-            raise ConfigError(f"override {item!r} is invalid: expected section.key=value "
+            raise ConfigError(f"override {shown} is invalid: expected section.key=value "
                               f"(e.g. agent.gamma=0.95)")
         if parts[0] not in SECTIONS:
-            raise ConfigError(f"override {item!r}: unknown section {parts[0]!r}; known "
-                              f"sections: {list(SECTIONS)}")
+            raise ConfigError(f"override {shown}: unknown section {short_repr(parts[0])}; "
+                              f"known sections: {list(SECTIONS)}")
         try:
-            value = yaml.safe_load(text)
-        except yaml.YAMLError as error:
-            raise ConfigError(f"override {item!r}: cannot parse the value: {error}") from None
+            value = parse_yaml(text)
+        except ValueError as error:
+            raise ConfigError(f"override {shown}: the value {error}") from None
         node = result.setdefault(parts[0], {})
+        if node is None:
+            node = result[parts[0]] = {}
+        if not isinstance(node, dict):
+            raise ConfigError(f"override {shown}: section {parts[0]!r} is "
+                              f"{short_repr(node)}, not a mapping")
         for part in parts[1:-1]:
             child = node.get(part)
             node[part] = dict(child) if isinstance(child, Mapping) else {}
@@ -612,17 +782,10 @@ def load_config(path: str | Path, overrides: Sequence[str] = ()) -> Config:
     """Read a YAML config, apply ``section.key=value`` overrides, validate.
 
     Raises:
-        ConfigError: missing or unreadable file, bad YAML, unknown key, bad value.
+        ConfigError: missing, unreadable or oversized file (`read_yaml`), bad YAML,
+            unknown key, bad value.
     """
-    path = Path(path)
-    try:
-        text = path.read_text()
-    except OSError as error:
-        raise ConfigError(f"cannot read config {str(path)!r}: {error.strerror}") from None
-    try:
-        raw = yaml.safe_load(text)
-    except yaml.YAMLError as error:
-        raise ConfigError(f"config {str(path)!r} is not valid YAML: {error}") from None
+    raw = read_yaml(path)
     if raw is not None and not isinstance(raw, Mapping):
         raise ConfigError(f"config {str(path)!r} must be a mapping of sections {list(SECTIONS)}")
     return config_from_dict(apply_overrides(raw or {}, overrides))

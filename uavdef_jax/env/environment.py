@@ -6,7 +6,6 @@ randomisation). `step` auto-resets finished episodes.
 
 from __future__ import annotations
 
-import dataclasses
 from typing import Any
 
 import jax
@@ -17,7 +16,7 @@ from uavdef_jax.env import combat, dynamics, reward, sensing
 from uavdef_jax.env.draws import StepDraws, sample_reset_draws, sample_step_draws
 from uavdef_jax.env.generator import initial_state
 from uavdef_jax.env.geometry import norm, outside_field
-from uavdef_jax.env.params import EnvParams, validate_params
+from uavdef_jax.env.params import EnvParams, convert_overrides, validate_params
 from uavdef_jax.env.spaces import Box
 from uavdef_jax.env.state import EnvState, as_float32
 
@@ -179,35 +178,17 @@ class UAVDefenseEnv:
         return Box(-high, high, (params.num_uavs, 2), np.dtype(np.float32))
 
 
-_TUPLE_FIELDS = {
-    f.name for f in dataclasses.fields(EnvParams) if str(f.type).startswith("tuple")
-}
-
-
-def _as_pair(name: str, value: Any) -> tuple[float, float]:
-    try:
-        pair = tuple(float(v) for v in value)
-    except (TypeError, ValueError):
-        pair = ()
-    if len(pair) != 2:
-        raise ValueError(f"EnvParams.{name}={value!r} is invalid: allowed a pair of numbers (x, y)")
-    return pair
-
-
 def make_params(num_uavs: int = 5, **overrides: Any) -> EnvParams:
     """Validated `EnvParams` from MODEL.md's defaults plus overrides.
 
+    Each override is converted to its field's type first (`convert_overrides`: a
+    float field takes ints, floats and "5e-2"-style strings, never booleans).
+
     Raises:
-        ValueError: an unknown field name or a value outside its allowed range.
+        ValueError: an unknown field name, a value of the wrong type or outside its
+            allowed range, naming the field.
     """
-    known = {f.name for f in dataclasses.fields(EnvParams)} - {"num_uavs"}
-    unknown = sorted(set(overrides) - known)
-    if unknown:
-        raise ValueError(f"unknown EnvParams field(s) {unknown} (num_uavs is the first "
-                         f"argument); known fields: {sorted(known)}")
-    for name in _TUPLE_FIELDS & set(overrides):
-        overrides[name] = _as_pair(name, overrides[name])
-    return validate_params(EnvParams(num_uavs=num_uavs, **overrides))
+    return validate_params(EnvParams(num_uavs=num_uavs, **convert_overrides(overrides)))
 
 
 def make(num_uavs: int = 5, **overrides: Any) -> tuple[UAVDefenseEnv, EnvParams]:

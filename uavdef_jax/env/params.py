@@ -10,14 +10,21 @@ from __future__ import annotations
 import dataclasses
 import math
 import numbers
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 import numpy as np
 from flax import struct
 
+from uavdef_jax.checks import FLOAT32_MAX, float32_problem, parse_number, short_repr
+
 OBSERVATION_MODES = ("paper", "egocentric")
 REWARD_MODES = ("team", "shooter")
 MAX_UAVS = 64
+# The most cycles of an episode and of a shot's cooldown: 2**20 cycles of 0.1 s are 29 hours
+# (an episode is 400); the step counters are int32 and one iteration sums the episode
+# lengths of all its env slots into an int32.
+MAX_CYCLES = 2**20
 OWN_OBSERVATION_FEATURES = 10  # per UAV, before its neighbours (docs/model.md)
 NEIGHBOUR_OBSERVATION_FEATURES = 8  # per neighbour slot
 
@@ -128,22 +135,102 @@ def zero_kill_distance(params: EnvParams) -> np.ndarray:
 
 
 def _fail(field: str, value: Any, allowed: str) -> None:
-    raise ValueError(f"EnvParams.{field}={value!r} is invalid: allowed {allowed}")
+    raise ValueError(f"EnvParams.{field}={short_repr(value)} is invalid: allowed {allowed}")
 
 
 def _is_int(value: Any) -> bool:
-    return isinstance(value, numbers.Integral) and not isinstance(value, bool)
+    return isinstance(value, numbers.Integral) and not isinstance(value, (bool, np.bool_))
+
+
+def field_kinds() -> dict[str, str]:
+    """Each `EnvParams` field's declared type: ``int``, ``float``, ``str`` or ``pair``."""
+    return {f.name: "pair" if str(f.type).startswith("tuple") else str(f.type)
+            for f in dataclasses.fields(EnvParams)}
+
+
+def _is_array(value: Any) -> bool:
+    """A NumPy or JAX array or scalar: kept as it is, `validate_params` checks it."""
+    return hasattr(value, "dtype") and hasattr(value, "shape")
+
+
+def _float(name: str, value: Any) -> float:
+    number = parse_number(value)
+    if number is None:
+        _fail(name, value, "a number (not a boolean)" if isinstance(value, bool) else "a number")
+    problem = float32_problem(number)
+    if problem:
+        _fail(name, value, problem.removeprefix("expected "))
+    return float(number)
+
+
+def convert_field(name: str, kind: str, value: Any) -> Any:
+    """`value` of field `name` as its declared `kind` (`field_kinds`); ValueError if not one.
+
+    float: an int or a float (not a boolean), or a number that YAML 1.1 reads as a
+    string ("5e-2" is 0.05, as in a config's float fields); int: an integer, not a
+    boolean; str: a string; pair: two such floats (x, y). NumPy and JAX arrays
+    (batches of values for `vmap`) are kept for `validate_params` to check.
+    """
+    if _is_array(value) and kind in ("float", "int", "pair"):
+        return value
+    if kind == "float":
+        return _float(name, value)
+    if kind == "int":
+        if not _is_int(value):
+            _fail(name, value, "an integer (not a boolean)")
+        return int(value)
+    if kind == "str":
+        if not isinstance(value, str):
+            _fail(name, value, "a string")
+        return value
+    numbers = ([parse_number(v) for v in value]
+               if isinstance(value, Sequence) and not isinstance(value, str) else [])
+    if len(numbers) != 2 or None in numbers:
+        _fail(name, value, "a pair of numbers (x, y)")
+    for number in numbers:
+        if float32_problem(number):
+            _fail(name, value, f"a pair of numbers (x, y), each "
+                  f"{float32_problem(number).removeprefix('expected ')}")
+    return tuple(float(number) for number in numbers)
+
+
+def convert_overrides(overrides: Mapping[Any, Any]) -> dict[str, Any]:
+    """`EnvParams` overrides by field name, each as its field's type (`convert_field`).
+
+    Raises:
+        ValueError: a name that is not a field (num_uavs is given on its own) or a
+            value of the wrong type, naming it.
+    """
+    kinds = field_kinds()
+    known = sorted(set(kinds) - {"num_uavs"})
+    unknown = sorted((name for name in overrides if name not in known), key=repr)
+    if unknown:
+        raise ValueError(f"unknown EnvParams field(s) {short_repr(unknown, 200)} (num_uavs is "
+                         f"given on its own: make's first argument, a config's env.num_uavs); "
+                         f"known fields: {known}")
+    return {name: convert_field(name, kinds[name], value) for name, value in overrides.items()}
 
 
 def _numbers(params: EnvParams, name: str) -> np.ndarray:
-    """A traced field as a float64 array (any batch shape); fails unless finite numbers."""
+    """A traced field as a float64 array (any batch shape); fails unless finite float32
+    numbers (booleans and strings are not numbers)."""
     value = getattr(params, name)
     try:
-        array = np.asarray(value, dtype=np.float64)
-    except (TypeError, ValueError):
+        array = np.asarray(value)
+    except (TypeError, ValueError, OverflowError):
         _fail(name, value, "numbers")
+    if array.dtype.kind not in "iuf":
+        _fail(name, value, "numbers (not booleans or strings)")
+    try:
+        array = array.astype(np.float64)
+    except OverflowError:
+        _fail(name, value, "finite float32 numbers, |x| <= 3.4e38")
     if not np.all(np.isfinite(array)):
         _fail(name, value, "finite numbers")
+    if np.any(np.abs(array) > FLOAT32_MAX):
+        _fail(name, value, "finite float32 numbers, |x| <= 3.4e38")
+    if field_kinds()[name] == "pair" and array.shape[-1:] != (2,):
+        _fail(name, value, "a pair of numbers (x, y)")
     return array
 
 
@@ -167,16 +254,16 @@ def validate_params(params: EnvParams) -> EnvParams:
         _fail("num_uavs", params.num_uavs, f"an integer in [1, {MAX_UAVS}]")
     if not _is_int(params.num_neighbours) or not 0 <= params.num_neighbours < MAX_UAVS:
         _fail("num_neighbours", params.num_neighbours, f"an integer in [0, {MAX_UAVS - 1}]")
-    if params.observation_mode not in OBSERVATION_MODES:
-        _fail("observation_mode", params.observation_mode, f"one of {OBSERVATION_MODES}")
-    if params.reward_mode not in REWARD_MODES:
-        _fail("reward_mode", params.reward_mode, f"one of {REWARD_MODES}")
+    for name, modes in (("observation_mode", OBSERVATION_MODES), ("reward_mode", REWARD_MODES)):
+        if not isinstance(getattr(params, name), str) or getattr(params, name) not in modes:
+            _fail(name, getattr(params, name), f"one of {modes}")
     v = {name: _numbers(params, name) for name in _traced_field_names()}
     for name in ("max_steps", "attack_cooldown"):
         value = np.asarray(getattr(params, name))
+        allowed = f"an integer in [1, {MAX_CYCLES}]"
         if value.dtype == bool or not np.issubdtype(value.dtype, np.integer):
-            _fail(name, getattr(params, name), "an integer >= 1")
-        _require(value >= 1, params, name, "an integer >= 1")
+            _fail(name, getattr(params, name), allowed)
+        _require((value >= 1) & (value <= MAX_CYCLES), params, name, allowed)
     for name in ("field_size", "dt", "enemy_speed", "hit_radius", "attack_radius",
                  "kill_distance_scale", "kill_prob_coef", "uav_speed_min"):
         _require(v[name] > 0, params, name, "a finite number > 0")

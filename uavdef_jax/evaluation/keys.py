@@ -9,11 +9,16 @@ from __future__ import annotations
 
 import jax
 
+from uavdef_jax.checks import check_seed
+
 EVALUATION_STREAM = 0xE7A1  # folded into the evaluation seed's key before any split
 
 
 def evaluation_keys(seed: int) -> tuple[jax.Array, jax.Array]:
-    """(key of the evaluation episodes, key of the recorded episode) of evaluation seed `seed`."""
+    """(key of the evaluation episodes, key of the recorded episode) of evaluation seed `seed`.
+
+    Raises ValueError unless `seed` is an integer in [0, 2**32) (`checks.check_seed`).
+    """
     episodes_key, recorded_key = jax.random.split(
-        jax.random.fold_in(jax.random.key(seed), EVALUATION_STREAM))
+        jax.random.fold_in(jax.random.key(check_seed(seed)), EVALUATION_STREAM))
     return episodes_key, recorded_key

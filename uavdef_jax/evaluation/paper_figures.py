@@ -17,6 +17,7 @@ from typing import Any
 import jax
 
 from uavdef_jax.baselines import Policy
+from uavdef_jax.checks import check_seed
 from uavdef_jax.env.environment import UAVDefenseEnv
 from uavdef_jax.env.params import EnvParams
 from uavdef_jax.env.reward import ENEMY_DESTROYED
@@ -165,8 +166,10 @@ def make_figures(sweep: Path, policy_dir: Path, sweep_eval: Path, out: Path,
 
     A missing `sweep_eval` file skips `swarm_size.png` and calls `note` with
     the reason. Raises ValueError, RunDirError, ConfigError or CheckpointError
-    on a missing or invalid input, before any figure is written.
+    on a missing or invalid input (`episode_seed` outside [0, 2**32) too), before
+    any figure is written.
     """
+    check_seed(episode_seed, "episode_seed")
     metrics_by_seed = load_sweep_metrics(sweep)
     evaluation = load_sweep_eval(sweep_eval)
     swarm_figure = None if evaluation is None else plot_swarm_size(evaluation)

@@ -18,6 +18,7 @@ from typing import Any
 import jax
 
 from uavdef_jax.baselines import POLICIES, Policy, get_policy, require_paper_observation
+from uavdef_jax.checks import check_seed
 from uavdef_jax.env.environment import UAVDefenseEnv
 from uavdef_jax.env.params import EnvParams
 from uavdef_jax.evaluation.keys import evaluation_keys
@@ -89,7 +90,8 @@ def evaluate_run(run_dir: str | Path | None, num_uavs: int | None = None,
             or None to evaluate the policy dir `checkpoint`.
         num_uavs: swarm size to evaluate at, 1..64 (default: the trained one).
         episodes: episodes per policy (default: the config's `train.eval_episodes`).
-        seed: PRNG seed; every policy plays the episodes drawn from it.
+        seed: PRNG seed, an integer in [0, 2**32); every policy plays the episodes drawn
+            from it.
         checkpoint: a checkpoint dir of the run or ``"best"`` (default: the run's
             latest); without `run_dir`, a policy dir written by `uavdef_jax.export`.
         figures: also write the trajectory, training-curve and parameter figures.
@@ -107,9 +109,10 @@ def evaluate_run(run_dir: str | Path | None, num_uavs: int | None = None,
     Raises:
         RunDirError, ConfigError: no usable run in `run_dir` and no policy dir.
         CheckpointError: no, partial or incompatible checkpoint or policy dir.
-        ValueError: `num_uavs` outside 1..64, `episodes` < 1, an unknown baseline
-            or `out_dir` inside a policy dir.
+        ValueError: `num_uavs` outside 1..64, `episodes` < 1, a `seed` outside [0, 2**32),
+            an unknown baseline or `out_dir` inside a policy dir.
     """
+    check_seed(seed)
     baseline_policies = {name: get_policy(name) for name in
                          (POLICIES if baselines is None else baselines)}
     if episodes is not None and episodes < 1:

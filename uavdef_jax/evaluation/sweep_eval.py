@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 
 from uavdef_jax.baselines import POLICIES, get_policy, require_paper_observation
+from uavdef_jax.checks import check_seed
 from uavdef_jax.env.environment import UAVDefenseEnv
 from uavdef_jax.evaluation.keys import evaluation_keys
 from uavdef_jax.evaluation.policies import load_run_policy
@@ -64,7 +65,7 @@ def evaluate_sweep(run_dir: str | Path, sizes: Sequence[int], episodes: int, see
         run_dir: a dir of `seed_<s>/` runs (`train.py --seeds`).
         sizes: swarm sizes, each 1..64.
         episodes: episodes per policy and size (the same episodes for every policy).
-        seed: PRNG seed of the evaluation episodes.
+        seed: PRNG seed of the evaluation episodes, an integer in [0, 2**32).
         checkpoint: ``best`` (the policy kept for its greedy success) or ``latest``.
             Seeds of one config share one compiled rollout per swarm size.
         baselines: names from `POLICIES` to play the same episodes (default: all).
@@ -75,6 +76,7 @@ def evaluate_sweep(run_dir: str | Path, sizes: Sequence[int], episodes: int, see
         `episodes` per seed), `baselines[str(n)][name]` summaries, the settings
         and checkpoints used; sizes of an earlier compatible call are kept.
     """
+    check_seed(seed)
     if episodes < 1:
         raise ValueError(f"episodes={episodes} must be >= 1")
     if not sizes:

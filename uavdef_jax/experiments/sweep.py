@@ -43,15 +43,23 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
 
+from uavdef_jax.checks import (
+    check_seed,
+    check_seeds,
+    float32_problem,
+    parse_number,
+    short_repr,
+)
 from uavdef_jax.config import (
+    MAX_EPISODES,
     Config,
     ConfigError,
     apply_overrides,
     computation_dict,
     config_from_dict,
     config_to_dict,
+    read_yaml,
 )
 from uavdef_jax.evaluation.report import write_json
 from uavdef_jax.evaluation.sweep_eval import evaluate_sweep
@@ -74,6 +82,9 @@ SUMMARY_JSON = "summary.json"
 SUMMARY_FIGURE = "summary.png"
 SPEC_KEYS = ("base", "set", "seeds", "eval_episodes", "grid", "random", "variants")
 DISTRIBUTIONS = ("uniform", "log_uniform", "choice")
+# The most members (variants x seeds) of a sweep: 4096 runs, each trained, sized on disk
+# and evaluated one by one (the ablation sweep of benchmarks.ablations has 30).
+MAX_MEMBERS = 4096
 SAFE_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9._=+-]*")
 # The lines `train.py --sweep` prints after training (benchmarks.ablations reads them).
 GROUP_LINE = re.compile(r"^group (\d+): (\d+) members in one program, (\d+) s$", re.M)
@@ -134,14 +145,29 @@ def _override(name: str, value: Any) -> str:
     return f"{name}={json.dumps(value)}"
 
 
-def _grid_points(grid: Any) -> list[tuple[str, list[str], str]]:
+def _check_members(count: int, what: str, seeds: int) -> None:
+    """A sweep of `count` variants (`what` says how they are made) x `seeds` seeds must
+    have at most `MAX_MEMBERS` members; checked before any variant is made."""
+    if count * seeds > MAX_MEMBERS:
+        raise SweepError(f"{what} makes {count} variants x {seeds} seed(s) = {count * seeds} "
+                         f"members, more than the {MAX_MEMBERS} a sweep may train (each is a "
+                         f"run of its own); vary fewer fields or values")
+
+
+def _grid_points(grid: Any, seeds: int) -> list[tuple[str, list[str], str]]:
     if not isinstance(grid, Mapping) or not grid:
-        raise SweepError(f"grid={grid!r} is invalid: expected a mapping of dotted config "
-                         f"fields to lists of values")
+        raise SweepError(f"grid={short_repr(grid)} is invalid: expected a mapping of dotted "
+                         f"config fields to lists of values")
     for name, values in grid.items():
+        if not isinstance(name, str):
+            raise SweepError(f"grid key {short_repr(name)} is invalid: expected a dotted config "
+                             f"field such as agent.gamma")
         if not isinstance(values, list) or not values:
-            raise SweepError(f"grid.{name}={values!r} is invalid: expected a non-empty list")
+            raise SweepError(f"grid.{name}={short_repr(values)} is invalid: expected a "
+                             f"non-empty list")
     names = list(grid)
+    _check_members(math.prod(len(grid[n]) for n in names),
+                   f"grid ({' x '.join(str(len(grid[n])) for n in names)} values)", seeds)
     points = []
     for combination in itertools.product(*(grid[n] for n in names)):
         label = "_".join(f"{n.rsplit('.', 1)[-1]}={_format_value(v)}"
@@ -151,70 +177,87 @@ def _grid_points(grid: Any) -> list[tuple[str, list[str], str]]:
     return points
 
 
+def _bounds(name: str, kind: str, args: list) -> tuple[float, float]:
+    """The [low, high] of a `uniform` or `log_uniform` draw: finite float32 numbers, low <
+    high (numbers as a config's float fields take them: "5e-2" is 0.05)."""
+    numbers = [parse_number(a) for a in args] if len(args) == 2 else []
+    if (len(numbers) != 2 or None in numbers
+            or any(float32_problem(number) for number in numbers)
+            or not numbers[0] < numbers[1]):
+        raise SweepError(f"random.space.{name}.{kind}={short_repr(args)} is invalid: expected "
+                         f"[low, high], finite numbers with low < high")
+    return float(numbers[0]), float(numbers[1])
+
+
 def _draw(rng: np.random.Generator, name: str, spec: Any) -> Any:
     if not isinstance(spec, Mapping) or len(spec) != 1 or next(iter(spec)) not in DISTRIBUTIONS:
-        raise SweepError(f"random.space.{name}={spec!r} is invalid: expected one of "
+        raise SweepError(f"random.space.{name}={short_repr(spec)} is invalid: expected one of "
                          f"{{uniform: [low, high]}}, {{log_uniform: [low, high]}} or "
                          f"{{choice: [values]}}")
     kind, args = next(iter(spec.items()))
     if not isinstance(args, list) or not args:
-        raise SweepError(f"random.space.{name}.{kind}={args!r} is invalid: expected a list")
+        raise SweepError(f"random.space.{name}.{kind}={short_repr(args)} is invalid: "
+                         f"expected a list")
     if kind == "choice":
         return args[int(rng.integers(len(args)))]
-    if len(args) != 2 or not all(isinstance(a, (int, float)) for a in args) or args[0] > args[1]:
-        raise SweepError(f"random.space.{name}.{kind}={args!r} is invalid: expected "
-                         f"[low, high] with low <= high")
-    low, high = (float(a) for a in args)
+    low, high = _bounds(name, kind, args)
     if kind == "uniform":
         return float(rng.uniform(low, high))
     if low <= 0:
-        raise SweepError(f"random.space.{name}.log_uniform={args!r} is invalid: "
+        raise SweepError(f"random.space.{name}.log_uniform={short_repr(args)} is invalid: "
                          f"the bounds must be > 0")
     return float(math.exp(rng.uniform(math.log(low), math.log(high))))
 
 
-def _random_points(random: Any) -> list[tuple[str, list[str], str]]:
+def _random_points(random: Any, seeds: int) -> list[tuple[str, list[str], str]]:
     if not isinstance(random, Mapping) or set(random) - {"samples", "seed", "space"}:
-        raise SweepError(f"random={random!r} is invalid: expected the keys samples, seed "
-                         f"(optional) and space")
+        raise SweepError(f"random={short_repr(random)} is invalid: expected the keys samples, "
+                         f"seed (optional) and space")
     samples, space = random.get("samples"), random.get("space")
     if isinstance(samples, bool) or not isinstance(samples, int) or samples < 1:
-        raise SweepError(f"random.samples={samples!r} is invalid: expected an integer >= 1")
+        raise SweepError(f"random.samples={short_repr(samples)} is invalid: expected an "
+                         f"integer >= 1")
+    _check_members(samples, f"random.samples={samples}", seeds)
     if not isinstance(space, Mapping) or not space:
-        raise SweepError(f"random.space={space!r} is invalid: expected a mapping of dotted "
-                         f"config fields to distributions")
-    rng = np.random.default_rng(random.get("seed", 0))
+        raise SweepError(f"random.space={short_repr(space)} is invalid: expected a mapping of "
+                         f"dotted config fields to distributions")
+    try:
+        rng = np.random.default_rng(check_seed(random.get("seed", 0), "random.seed"))
+    except ValueError as error:
+        raise SweepError(str(error)) from None
     width = len(str(samples - 1))
     return [(f"sample_{index:0{width}d}",
              [_override(name, _draw(rng, name, spec)) for name, spec in space.items()], "")
             for index in range(samples)]
 
 
-def _explicit_points(variants: Any) -> list[tuple[str, list[str], str]]:
+def _explicit_points(variants: Any, seeds: int) -> list[tuple[str, list[str], str]]:
     if not isinstance(variants, Mapping) or not variants:
-        raise SweepError(f"variants={variants!r} is invalid: expected a mapping of variant "
-                         f"names to lists of section.key=value overrides")
+        raise SweepError(f"variants={short_repr(variants)} is invalid: expected a mapping of "
+                         f"variant names to lists of section.key=value overrides")
+    _check_members(len(variants), "variants", seeds)
     points = []
     for name, spec in variants.items():
         about = ""
         overrides = spec if spec is not None else []
         if isinstance(spec, Mapping):
             if set(spec) - {"set", "about"} or not isinstance(spec.get("about", ""), str):
-                raise SweepError(f"variants.{name}={spec!r} is invalid: expected the keys set "
-                                 f"(a list of overrides) and about (a description)")
+                raise SweepError(f"variants.{name}={short_repr(spec)} is invalid: expected the "
+                                 f"keys set (a list of overrides) and about (a description)")
             overrides, about = spec.get("set", []), spec.get("about", "")
         if not isinstance(overrides, list) or not all(isinstance(o, str) for o in overrides):
-            raise SweepError(f"variants.{name}={spec!r} is invalid: expected a list of "
-                             f"section.key=value strings")
+            raise SweepError(f"variants.{name}={short_repr(spec)} is invalid: expected a list "
+                             f"of section.key=value strings")
         points.append((str(name), list(overrides), about))
     return points
 
 
 def _seeds(raw: Any) -> tuple[int, ...]:
-    if (not isinstance(raw, list) or not raw or len(set(raw)) != len(raw)
-            or not all(isinstance(s, int) and not isinstance(s, bool) and s >= 0 for s in raw)):
-        raise SweepError(f"seeds={raw!r} is invalid: expected a list of distinct integers >= 0")
-    return tuple(raw)
+    """The seeds of a sweep (its file's `seeds:` or `--seeds`): distinct, in [0, 2**32)."""
+    try:
+        return check_seeds(raw)
+    except ValueError as error:
+        raise SweepError(str(error)) from None
 
 
 def load_sweep(path: str | Path, overrides: Sequence[str] = (),
@@ -223,57 +266,59 @@ def load_sweep(path: str | Path, overrides: Sequence[str] = (),
 
     Every variant's config is validated as `load_config` would (a bad value is
     an error naming the variant and the field); `seeds` replaces the file's.
+    The sweep may have at most `MAX_MEMBERS` members (variants x seeds), counted
+    before any variant is made.
     """
     path = Path(path)
-    try:
-        raw = yaml.safe_load(path.read_text())
-    except OSError as error:
-        raise SweepError(f"cannot read sweep {str(path)!r}: {error.strerror}") from None
-    except yaml.YAMLError as error:
-        raise SweepError(f"sweep {str(path)!r} is not valid YAML: {error}") from None
+    raw = read_yaml(path, "sweep", SweepError)
     if not isinstance(raw, Mapping):
         raise SweepError(f"sweep {str(path)!r} must be a mapping with keys {list(SPEC_KEYS)}")
-    unknown = sorted(set(raw) - set(SPEC_KEYS))
+    unknown = sorted((k for k in raw if k not in SPEC_KEYS), key=repr)
     if unknown:
-        raise SweepError(f"unknown key(s) {unknown} in sweep {str(path)!r}; known keys: "
-                         f"{list(SPEC_KEYS)}")
+        raise SweepError(f"unknown key(s) {short_repr(unknown, 200)} in sweep {str(path)!r}; "
+                         f"known keys: {list(SPEC_KEYS)}")
     kinds = [k for k in ("grid", "random", "variants") if k in raw]
     if len(kinds) != 1:
         raise SweepError(f"sweep {str(path)!r} needs exactly one of grid, random or variants, "
                          f"got {kinds or 'none'}")
     if "base" not in raw or not isinstance(raw["base"], str):
-        raise SweepError(f"base={raw.get('base')!r} is invalid: give the base config's path, "
-                         f"relative to the sweep file")
+        raise SweepError(f"base={short_repr(raw.get('base'))} is invalid: give the base "
+                         f"config's path, relative to the sweep file")
     base_path = (path.parent / raw["base"]).resolve()
     try:
-        base = yaml.safe_load(base_path.read_text()) or {}
-    except OSError as error:
-        raise SweepError(f"base={raw['base']!r}: cannot read {str(base_path)!r}: "
-                         f"{error.strerror}") from None
+        base = read_yaml(base_path, "base config") or {}
+    except ConfigError as error:
+        raise SweepError(f"base={short_repr(raw['base'])}: {error}") from None
+    if not isinstance(base, Mapping):
+        raise SweepError(f"base={short_repr(raw['base'])}: the base config {str(base_path)!r} "
+                         f"must be a mapping of sections, got {short_repr(base)}")
     common = raw.get("set", [])
     if not isinstance(common, list) or not all(isinstance(o, str) for o in common):
-        raise SweepError(f"set={common!r} is invalid: expected a list of section.key=value")
+        raise SweepError(f"set={short_repr(common)} is invalid: expected a list of "
+                         f"section.key=value")
+    seeds = _seeds(list(seeds) if seeds is not None else raw.get("seeds", [0]))
     kind = kinds[0]
     points = {"grid": _grid_points, "random": _random_points,
-              "variants": _explicit_points}[kind](raw[kind])
+              "variants": _explicit_points}[kind](raw[kind], len(seeds))
     variants = []
     for name, point, about in points:
         if not SAFE_NAME.fullmatch(name):
-            raise SweepError(f"variant name {name!r} is invalid: use letters, digits and "
-                             f"._=+- (it names a directory)")
+            raise SweepError(f"variant name {short_repr(name)} is invalid: use letters, digits "
+                             f"and ._=+- (it names a directory)")
         try:
             config = config_from_dict(apply_overrides(base, [*common, *point, *overrides]))
         except ConfigError as error:
-            raise SweepError(f"variant {name!r}: {error}") from None
+            raise SweepError(f"variant {short_repr(name)}: {error}") from None
         variants.append(Variant(name, tuple(point), config, about))
     if len({v.name for v in variants}) != len(variants):
         raise SweepError(f"sweep {str(path)!r} gives two variants the same name")
     eval_episodes = raw.get("eval_episodes", variants[0].config.train.eval_episodes)
-    if isinstance(eval_episodes, bool) or not isinstance(eval_episodes, int) or eval_episodes < 1:
-        raise SweepError(f"eval_episodes={eval_episodes!r} is invalid: expected an integer >= 1")
+    if (isinstance(eval_episodes, bool) or not isinstance(eval_episodes, int)
+            or not 1 <= eval_episodes <= MAX_EPISODES):
+        raise SweepError(f"eval_episodes={short_repr(eval_episodes)} is invalid: expected an "
+                         f"integer in [1, {MAX_EPISODES}]")
     varied = tuple(dict.fromkeys(o.partition("=")[0] for v in variants for o in v.overrides))
-    return Sweep(name=path.stem, variants=tuple(variants),
-                 seeds=tuple(seeds) if seeds is not None else _seeds(raw.get("seeds", [0])),
+    return Sweep(name=path.stem, variants=tuple(variants), seeds=seeds,
                  eval_episodes=eval_episodes, varied=varied)
 
 

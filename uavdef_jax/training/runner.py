@@ -33,6 +33,7 @@ from jax.experimental import multihost_utils
 from jax.sharding import SingleDeviceSharding
 from tqdm import tqdm
 
+from uavdef_jax.checks import check_seeds
 from uavdef_jax.config import Config, TrainConfig, config_to_dict, save_config
 from uavdef_jax.devices import device_mesh
 from uavdef_jax.env.reward import ENEMY_DESTROYED
@@ -212,8 +213,10 @@ class Member:
 def _members(config: Config, run_dir: Path, seeds: Sequence[int] | None) -> list[Member]:
     if seeds is None:
         return [Member(config, run_dir)]
-    if not seeds or len(set(seeds)) != len(seeds) or min(seeds) < 0:
-        raise RunDirError(f"seeds={list(seeds)!r} is invalid: give distinct seeds >= 0")
+    try:
+        seeds = check_seeds(list(seeds))
+    except ValueError as error:
+        raise RunDirError(str(error)) from None
     return [Member(dataclasses.replace(config, train=dataclasses.replace(config.train, seed=s)),
                    seed_run_dir(run_dir, s)) for s in seeds]
 
