@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 import pytest
 
 import uavdef_jax
@@ -45,6 +46,22 @@ BAD_PARAMS = [
     ({"target_velocity": (float("nan"), 0.0)}, "target_velocity"),
     ({"target_velocity": ["a", 1]}, "target_velocity"),
     ({"dt": "fast"}, "dt"),
+    ({"dt": True}, r"EnvParams\.dt=True is invalid: allowed a number \(not a boolean\)"),
+    ({"kill_reward": 1e39}, r"EnvParams\.kill_reward=1e\+39 is invalid: allowed a finite "
+     r"float32 number, \|x\| <= 3\.4e38"),
+    ({"threat_coef": 10**400}, r"EnvParams\.threat_coef=<an integer of 401 digits> is invalid"),
+    ({"max_steps": 2**20 + 1}, r"EnvParams\.max_steps=1048577 is invalid: allowed an integer "
+     r"in \[1, 1048576\]"),
+    ({"attack_cooldown": True}, r"EnvParams\.attack_cooldown=True is invalid: allowed an "
+     r"integer \(not a boolean\)"),
+    ({"observation_mode": 3}, r"EnvParams\.observation_mode=3 is invalid: allowed a string"),
+    ({"target_velocity": (True, 0.0)}, r"EnvParams\.target_velocity=\(True, 0\.0\) is invalid: "
+     r"allowed a pair of numbers \(x, y\)"),
+    ({"target_velocity": "ab"}, r"EnvParams\.target_velocity='ab' is invalid: allowed a pair"),
+    ({"enemy_spawn_low": (70.0, 1e39)}, r"EnvParams\.enemy_spawn_low=\(70\.0, 1e\+39\) is "
+     r"invalid: allowed a pair of numbers \(x, y\), each a finite float32 number"),
+    ({"reward_mode": "x" * 10**5}, r"EnvParams\.reward_mode='x{60,}\.*… is invalid: allowed "
+     r"one of"),
 ]
 
 
@@ -58,6 +75,32 @@ def test_make_rejects_invalid_params_naming_the_field(overrides, field):
 def test_valid_overrides_are_accepted_and_lists_become_tuples():
     _, params = uavdef_jax.make(num_uavs=64, target_velocity=[1.0, 0.5], attack_radius=4.7)
     assert params.num_uavs == 64 and params.target_velocity == (1.0, 0.5)
+
+
+def test_numbers_are_converted_to_their_declared_types():
+    _, params = uavdef_jax.make(dt="5e-2", attack_radius=2, target_velocity=["1e-1", 0],
+                                max_steps=50)
+    assert params.dt == 0.05 and isinstance(params.attack_radius, float)
+    assert params.target_velocity == (0.1, 0.0) and params.max_steps == 50
+
+
+@pytest.mark.parametrize(("fields", "message"), [
+    ({"dt": True}, "EnvParams.dt=True is invalid: allowed numbers (not booleans or strings)"),
+    ({"dt": "0.1"}, "EnvParams.dt='0.1' is invalid: allowed numbers (not booleans or strings)"),
+    ({"kill_reward": jnp.array([1.0, jnp.inf])}, "is invalid: allowed finite numbers"),
+    ({"crash_reward": np.array([1.0, 1e39])}, "is invalid: allowed finite float32 numbers, "
+     "|x| <= 3.4e38"),
+    ({"target_velocity": (1.0, 2.0, 3.0)}, "EnvParams.target_velocity=(1.0, 2.0, 3.0) is "
+     "invalid: allowed a pair of numbers (x, y)"),
+    ({"observation_mode": ["paper"]}, "EnvParams.observation_mode=['paper'] is invalid: "
+     "allowed one of ('paper', 'egocentric')"),
+    ({"max_steps": jnp.array([400, 2**21])}, "EnvParams.max_steps=Array([    400, 2097152], "
+     "dtype=int32) is invalid: allowed an integer in [1, 1048576]"),
+])
+def test_params_built_directly_are_checked_against_their_types(fields, message):
+    with pytest.raises(ValueError) as error:
+        validate_params(EnvParams(**fields))
+    assert message in str(error.value)
 
 
 def test_zero_kill_distance_matches_the_model():

@@ -211,3 +211,58 @@ def test_every_traceable_field_can_vary_inside_one_program():
     assert np.all(np.asarray(metrics.updates) > 0)
     assert np.all(np.isfinite(np.asarray(metrics.critic_loss_sum)))
     assert not np.allclose(np.asarray(metrics.noise_sigma[0]), np.asarray(metrics.noise_sigma[1]))
+
+
+@pytest.mark.parametrize(("spec", "message"), [
+    ({"grid": {f"agent.{name}": [0.1, 0.2, 0.3, 0.4] for name in (
+        "actor_lr", "critic_lr", "gamma", "target_sliding_factor", "noise_sigma_min",
+        "noise_sigma_max", "noise_final_fraction", "noise_correlation", "reward_scale",
+        "max_grad_norm", "lr_final_fraction", "target_noise_sigma")}},
+     "grid (4 x 4 x 4 x 4 x 4 x 4 x 4 x 4 x 4 x 4 x 4 x 4 values) makes 16777216 variants x 1 "
+     "seed(s) = 16777216 members, more than the 4096 a sweep may train"),
+    ({"grid": {"agent.gamma": [i / 100 for i in range(64)]}, "seeds": list(range(65))},
+     "grid (64 values) makes 64 variants x 65 seed(s) = 4160 members"),
+    ({"random": {"samples": 10**9, "space": {"agent.gamma": {"uniform": [0.9, 0.99]}}}},
+     "random.samples=1000000000 makes 1000000000 variants x 1 seed(s)"),
+    *[({"random": {"samples": 2, "space": {"agent.gamma": {"uniform": bounds}}}},
+       f"random.space.agent.gamma.uniform={bounds!r} is invalid: expected [low, high], finite "
+       f"numbers with low < high") for bounds in ([0.9, float("inf")], [float("nan"), 1.0],
+                                                  [0.5, 0.5], [0.99, 0.9], [True, 1.0])],
+    ({"random": {"samples": 2, "seed": None, "space": {"agent.gamma": {"choice": [0.9]}}}},
+     "random.seed=None is invalid: expected an integer in [0, 2**32)"),
+    *[({"grid": {"agent.gamma": [0.9]}, "seeds": seeds}, f"seeds={seeds!r} is invalid: give "
+       f"distinct seeds, each an integer in [0, 2**32)") for seeds in ([], None, [2**32], [-1])],
+    ({"grid": {"agent.gamma": [0.9]}, "eval_episodes": 2**24 + 1},
+     "eval_episodes=16777217 is invalid: expected an integer in [1, 16777216]"),
+    ({"grid": {7: [0.9]}}, "grid key 7 is invalid: expected a dotted config field"),
+])
+def test_sweeps_too_large_or_with_bad_seeds_or_bounds_are_refused(tmp_path, spec, message):
+    with pytest.raises(SweepError) as error:
+        load_sweep(_write_sweep(tmp_path, **spec))
+    assert str(error.value).startswith(message)
+
+
+def test_seeds_given_with_a_sweep_are_checked_as_the_file_s(tmp_path, capsys):
+    path = _write_sweep(tmp_path, grid={"agent.gamma": [0.9]})
+    for seeds in ([0, 0], [-1], [2**32]):
+        with pytest.raises(SweepError, match=r"give distinct seeds, each an integer in"):
+            load_sweep(path, seeds=seeds)
+    assert train.main(["--sweep", str(path), "--run-dir", str(tmp_path / "out"),
+                       "--seeds", "1", "1"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("train.py: error: seeds=[1, 1] is invalid: give distinct seeds")
+    assert err.count("\n") == 1 and not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize(("base", "message"), [
+    ("agent: [unclosed\n", "is not valid YAML: "),
+    ("- 1\n- 2\n", "must be a mapping of sections, got [1, 2]"),
+    ("train: {seed: " + "9" * 5000 + "}\n", "holds a value that PyYAML cannot convert"),
+])
+def test_a_malformed_base_config_is_named(tmp_path, base, message):
+    path = _write_sweep(tmp_path, grid={"agent.gamma": [0.9]})
+    (tmp_path / "base.yaml").write_text(base)
+    with pytest.raises(SweepError) as error:
+        load_sweep(path)
+    assert str(error.value).startswith("base='base.yaml': ")
+    assert str(tmp_path / "base.yaml") in str(error.value) and message in str(error.value)

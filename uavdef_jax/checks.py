@@ -43,7 +43,7 @@ class _ShortRepr(reprlib.Repr):
 
 _SHORT = _ShortRepr()
 _SHORT.maxlevel = 3
-_SHORT.maxstring = _SHORT.maxother = _SHORT.maxlong = MESSAGE_REPR_CHARS
+_SHORT.maxstring = _SHORT.maxother = _SHORT.maxlong = 2 * MESSAGE_REPR_CHARS  # then cut with "…"
 _SHORT.maxlist = _SHORT.maxtuple = _SHORT.maxdict = _SHORT.maxset = 8
 
 

@@ -9,6 +9,7 @@ use dotted paths, ``--set agent.gamma=0.95``; values are parsed as YAML.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import typing
 import warnings
 from collections.abc import Mapping, Sequence
@@ -439,12 +440,18 @@ def _unknown_names(given: Any, known: Sequence[str]) -> list[Any]:
     return sorted((k for k in given if k not in known), key=repr)
 
 
+@functools.cache
+def _type_hints(cls: type) -> dict[str, Any]:
+    """A section's field annotations, resolved once (`typing.get_type_hints` is slow)."""
+    return typing.get_type_hints(cls)
+
+
 def _build_section(section: str, cls: type, raw: Any) -> Any:
     if raw is None:
         raw = {}
     if not isinstance(raw, Mapping):
         raise ConfigError(f"section {section!r} must be a mapping, got {short_repr(raw)}")
-    hints = typing.get_type_hints(cls)
+    hints = _type_hints(cls)
     known = [f.name for f in dataclasses.fields(cls)]
     unknown = _unknown_names(raw, known)
     if unknown:
@@ -666,9 +673,10 @@ class _TooLarge(Exception):
 
 class _BoundedLoader(yaml.SafeLoader):
     """PyYAML's safe loader, which stops reading a document at its `MAX_TREE_VALUES`-th
-    node or `MAX_TREE_DEPTH` levels deep. The pure-Python reader takes some 60 us a node
-    (a minute for a 1 MB list, 0.8 s for 5000 values), quadratic time in the depth (4 s for 1000 nested lists),
-    and its recursive composer ends deep documents in a RecursionError."""
+    node or `MAX_TREE_DEPTH` levels deep. The pure-Python reader takes some 100 us a node
+    (a minute for a 1 MB list, 0.8 s for 5000 values), time quadratic in the depth (4 s
+    for 1000 nested lists), and its recursive composer ends deep documents in a
+    RecursionError."""
 
     depth = 0
     nodes = 0

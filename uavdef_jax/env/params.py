@@ -11,6 +11,7 @@ import dataclasses
 import math
 import numbers
 from collections.abc import Mapping, Sequence
+from types import MappingProxyType
 from typing import Any
 
 import numpy as np
@@ -134,18 +135,17 @@ def zero_kill_distance(params: EnvParams) -> np.ndarray:
     return scale * np.sqrt(p_max / coef)
 
 
+# Each field's declared type: "int", "float", "str" or "pair" (of floats).
+FIELD_KINDS = MappingProxyType({f.name: "pair" if str(f.type).startswith("tuple") else str(f.type)
+                                for f in dataclasses.fields(EnvParams)})
+
+
 def _fail(field: str, value: Any, allowed: str) -> None:
     raise ValueError(f"EnvParams.{field}={short_repr(value)} is invalid: allowed {allowed}")
 
 
 def _is_int(value: Any) -> bool:
     return isinstance(value, numbers.Integral) and not isinstance(value, (bool, np.bool_))
-
-
-def field_kinds() -> dict[str, str]:
-    """Each `EnvParams` field's declared type: ``int``, ``float``, ``str`` or ``pair``."""
-    return {f.name: "pair" if str(f.type).startswith("tuple") else str(f.type)
-            for f in dataclasses.fields(EnvParams)}
 
 
 def _is_array(value: Any) -> bool:
@@ -164,7 +164,7 @@ def _float(name: str, value: Any) -> float:
 
 
 def convert_field(name: str, kind: str, value: Any) -> Any:
-    """`value` of field `name` as its declared `kind` (`field_kinds`); ValueError if not one.
+    """`value` of field `name` as its declared `kind` (`FIELD_KINDS`); ValueError if not one.
 
     float: an int or a float (not a boolean), or a number that YAML 1.1 reads as a
     string ("5e-2" is 0.05, as in a config's float fields); int: an integer, not a
@@ -177,7 +177,8 @@ def convert_field(name: str, kind: str, value: Any) -> Any:
         return _float(name, value)
     if kind == "int":
         if not _is_int(value):
-            _fail(name, value, "an integer (not a boolean)")
+            _fail(name, value, "an integer (not a boolean)" if isinstance(value, bool)
+                  else "an integer")
         return int(value)
     if kind == "str":
         if not isinstance(value, str):
@@ -201,14 +202,14 @@ def convert_overrides(overrides: Mapping[Any, Any]) -> dict[str, Any]:
         ValueError: a name that is not a field (num_uavs is given on its own) or a
             value of the wrong type, naming it.
     """
-    kinds = field_kinds()
-    known = sorted(set(kinds) - {"num_uavs"})
+    known = sorted(set(FIELD_KINDS) - {"num_uavs"})
     unknown = sorted((name for name in overrides if name not in known), key=repr)
     if unknown:
         raise ValueError(f"unknown EnvParams field(s) {short_repr(unknown, 200)} (num_uavs is "
                          f"given on its own: make's first argument, a config's env.num_uavs); "
                          f"known fields: {known}")
-    return {name: convert_field(name, kinds[name], value) for name, value in overrides.items()}
+    return {name: convert_field(name, FIELD_KINDS[name], value)
+            for name, value in overrides.items()}
 
 
 def _numbers(params: EnvParams, name: str) -> np.ndarray:
@@ -229,7 +230,7 @@ def _numbers(params: EnvParams, name: str) -> np.ndarray:
         _fail(name, value, "finite numbers")
     if np.any(np.abs(array) > FLOAT32_MAX):
         _fail(name, value, "finite float32 numbers, |x| <= 3.4e38")
-    if field_kinds()[name] == "pair" and array.shape[-1:] != (2,):
+    if FIELD_KINDS[name] == "pair" and array.shape[-1:] != (2,):
         _fail(name, value, "a pair of numbers (x, y)")
     return array
 
