@@ -64,7 +64,9 @@ FIELDS = {name: [f.name for f in dataclasses.fields(cls)] for name, cls in SECTI
 PARAM_FIELDS = [*FIELD_KINDS, "no_such_field"]
 
 
-RARELY = st.integers(0, 19).map(lambda i: i == 7)  # 1 in 20 (not a bound: those come often)
+# 1 in 10 and 1 in 20 (not a bound of the integers: those come often)
+SOMETIMES = st.integers(0, 9).map(lambda i: i == 7)
+RARELY = st.integers(0, 19).map(lambda i: i == 7)
 
 
 @st.composite
@@ -72,14 +74,15 @@ def config_trees(draw) -> object:
     """A YAML tree: mostly a mapping of sections, each of a few known or unknown keys."""
     tree = {}
     for name in draw(st.lists(st.sampled_from(list(SECTIONS)), unique=True, max_size=4)):
-        keys = st.sampled_from([*FIELDS[name], "no_such_key"])
-        section = draw(VALUES if draw(RARELY) else st.dictionaries(keys, VALUES, max_size=2))
+        keys = st.sampled_from([*FIELDS[name], *FIELDS[name], "no_such_key", 3, None])
+        section = draw(VALUES if draw(SOMETIMES) else st.dictionaries(keys, VALUES, max_size=2))
         if name == "env" and isinstance(section, dict) and draw(st.booleans()):
             section["params"] = draw(st.dictionaries(st.sampled_from(PARAM_FIELDS), VALUES,
                                                      max_size=2))
         tree[name] = section
     if draw(RARELY):
-        tree[draw(st.sampled_from(["agents", 3, None]))] = {}
+        tree.update(dict.fromkeys(draw(st.lists(st.sampled_from(["agents", 3, None]),
+                                                min_size=1, max_size=3)), {}))
     return draw(VALUES) if draw(RARELY) else tree
 
 

@@ -289,7 +289,7 @@ def validate_params(params: EnvParams) -> EnvParams:
         low, high = v[f"{box}_low"], v[f"{box}_high"]
         _require((low >= 0) & (low <= high) & (high <= v["field_size"]), params, f"{box}_low",
                  f"0 <= {box}_low <= {box}_high <= field_size on each axis "
-                 f"(high: {getattr(params, f'{box}_high')!r})")
+                 f"(high: {short_repr(getattr(params, f'{box}_high'))})")
     _check_uav_spawn_inside(params, v)
     target_speed = np.hypot(v["target_velocity"][0], v["target_velocity"][1])
     _require(target_speed < v["enemy_speed"], params, "target_velocity",
