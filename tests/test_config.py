@@ -297,7 +297,7 @@ def test_files_too_large_or_not_text_and_bad_override_values_are_refused(tmp_pat
     with pytest.raises(ConfigError, match=r"override 'agent.gamma=0.5': section 'agent' is 0.9, "
                                           r"not a mapping"):
         load_config(path, ["agent.gamma=0.5"])
-    for section in ("abc", "[1, 2]", "7"):  # PyYAML's ValueError and TypeError once
+    for section in ("abc", "[1, 2]", "7"):  # copying them raised ValueError or TypeError
         path.write_text(f"agent: {section}\n")
         with pytest.raises(ConfigError, match=r"section 'agent' must be a mapping, got "):
             load_config(path)
