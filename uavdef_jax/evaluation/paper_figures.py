@@ -16,6 +16,7 @@ from typing import Any
 import jax
 
 from uavdef_jax.baselines import Policy
+from uavdef_jax.checks import check_seed
 from uavdef_jax.env.environment import UAVDefenseEnv
 from uavdef_jax.env.params import EnvParams
 from uavdef_jax.env.reward import ENEMY_DESTROYED
@@ -169,9 +170,11 @@ def make_figures(sweep: Path, policy_dir: Path, sweep_eval: Path, out: Path,
 
     A missing `sweep_eval` file skips `swarm_size.png` and calls `note` with
     the reason. Raises ValueError, RunDirError, ConfigError or CheckpointError
-    on a missing or invalid input or a refused `out`, before any figure is
-    written, and OSError for a path the OS refuses (a name too long).
+    on a missing or invalid input (`episode_seed` outside [0, 2**32) too) or a
+    refused `out`, before any figure is written, and OSError for a path the OS refuses
+    (a name too long).
     """
+    check_seed(episode_seed, "episode_seed")
     check_output_dir(out, "figures")
     metrics_by_seed = load_sweep_metrics(sweep)
     evaluation = load_sweep_eval(sweep_eval)
