@@ -362,15 +362,16 @@ def test_every_evaluation_seed_beyond_32_bits_is_refused(tmp_path, capsys):
 
     runs = tmp_path / "runs"
     for main, argv, name in [
-        (evaluate.main, ["--run-dir", str(runs), "--seed", str(2**32)], "seed"),
-        (sweep_eval.main, ["--run-dir", str(runs), "--seed", "-1"], "seed"),
-        (rollout.main, ["--seed", str(2**40), "--episodes", "1"], "seed"),
+        (evaluate.main, ["--run-dir", str(runs), "--seed", str(2**32)], "uavdef-evaluate: seed"),
+        (sweep_eval.main, ["--run-dir", str(runs), "--seed", "-1"], "uavdef-sweep-eval: seed"),
+        (rollout.main, ["--seed", str(2**40), "--episodes", "1"], "uavdef-rollout: seed"),
         (figures.main, ["--sweep", str(runs), "--policy", str(runs), "--out", str(runs),
-                        "--episode-seed", str(2**32)], "episode_seed"),
+                        "--episode-seed", str(2**32)], "uavdef-figures: episode_seed"),
     ]:
         assert main(argv) == 2
         err = capsys.readouterr().err
-        assert err.startswith(f"error: {name}=") and err.count("\n") == 1, err
+        command, name = name.split(": ")
+        assert err.startswith(f"{command}: error: {name}=") and err.count("\n") == 1, err
         assert "is invalid: expected an integer in [0, 2**32)" in err
     assert not runs.exists()
     for seed in (2**32, -1, True, 1.0):

@@ -34,7 +34,10 @@ HOSTILE = jnp.array([jnp.nan, jnp.inf, -jnp.inf, 1e30, -1e30], jnp.float32)
 @st.composite
 def valid_params(draw):
     num_uavs, observation_mode, reward_mode = draw(st.sampled_from(STATIC))
-    number = functools.partial(st.floats, allow_nan=False, allow_infinity=False)
+    def number(low, high):  # float32 values, as the env holds them (1e-177 would be 0)
+        return st.floats(low, high, allow_nan=False, allow_infinity=False).map(
+            lambda value: float(np.float32(value)))
+
     speed_min = draw(number(0.5, 8.0))
     kill_prob_max = draw(number(0.01, 1.0))
     reach = zero_kill_distance(EnvParams(kill_prob_max=kill_prob_max))  # the allowed radius
