@@ -40,6 +40,9 @@ def test_passes_pettingzoo_parallel_seed_test_and_reset_seed_replays():
     other, _ = env.reset(seed=4)
     assert all(np.array_equal(first[a], again[a]) for a in env.possible_agents)
     assert not np.array_equal(first["uav_0"], other["uav_0"])
+    for seed in (2**32, -1, True):  # 2**32 would replay seed 0's episodes
+        with pytest.raises(ValueError, match=r"seed=.* is invalid: expected an integer in"):
+            env.reset(seed=seed)
 
 
 def test_matches_the_native_env_step_for_step():

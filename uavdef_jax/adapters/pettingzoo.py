@@ -14,7 +14,8 @@ How the env maps onto the API:
   target destroyed, 3 crash, 4 timeout), guidance, episode_length, episode_index,
   invalid_actions;
 - `reset(seed=s)` restarts the key chain at `jax.random.key(s)` (each reset and step
-  splits off its key), so the same seed and actions replay the same episode;
+  splits off its key), so the same seed and actions replay the same episode; s is an
+  integer in [0, 2**32) (a `ValueError` otherwise: JAX would keep its low 32 bits);
   `reset()` without a seed continues the chain, or starts it from OS entropy;
   `options` is accepted and unused;
 - `render()` (with ``render_mode="rgb_array"``) returns the episode so far drawn
@@ -38,6 +39,7 @@ from uavdef_jax.adapters.agents import (
     agent_span,
     check_actions,
 )
+from uavdef_jax.checks import check_seed
 from uavdef_jax.env.draws import sample_step_draws
 from uavdef_jax.env.environment import StepResult, UAVDefenseEnv, make
 from uavdef_jax.env.params import EnvParams
@@ -113,7 +115,7 @@ class UAVDefenseParallelEnv(ParallelEnv):
               ) -> tuple[dict[str, np.ndarray], dict[str, dict]]:
         """Start an episode: observations {agent: float32 [D]} and infos {agent: {}}."""
         if seed is not None or self._key is None:
-            self._key = jax.random.key(_entropy_seed() if seed is None else seed)
+            self._key = jax.random.key(_entropy_seed() if seed is None else check_seed(seed))
         self._key, reset_key = jax.random.split(self._key)
         obs, self._state = _reset(reset_key, self.params)
         self.agents = list(self.possible_agents)
