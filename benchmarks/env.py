@@ -43,6 +43,7 @@ from jax.sharding import Mesh, NamedSharding
 from jax.sharding import PartitionSpec as P
 
 import uavdef_jax
+from uavdef_jax.checks import check_seed
 from uavdef_jax.reference import NumpyReferenceEnv, sample_reset_draws, sample_step_draws
 
 # Swarm sizes up to 64 are benchmarks.scaling's (at 1024 envs); this one goes up to 65,536 envs.
@@ -70,6 +71,14 @@ def _positive_int(text: str) -> int:
     if value < 1:
         raise argparse.ArgumentTypeError(f"{text} is not a positive integer")
     return value
+
+
+def _seed(text: str) -> int:
+    """A `--seed` flag: an integer in [0, 2**32) (`uavdef_jax.checks.check_seed`)."""
+    try:
+        return check_seed(int(text))
+    except ValueError as error:
+        raise argparse.ArgumentTypeError(str(error)) from None
 
 
 def parse_args(argv: list[str]) -> argparse.Namespace:

@@ -55,7 +55,7 @@ import numpy as np
 from jax.sharding import Mesh
 from jax.sharding import PartitionSpec as P
 
-from benchmarks.env import _positive_int, _rate, machine_info, machine_line, write_report
+from benchmarks.env import _positive_int, _rate, _seed, machine_info, machine_line, write_report
 from benchmarks.train import benchmark_overrides
 from uavdef_jax.config import Config, LearningBudgetWarning, load_config
 from uavdef_jax.training.program import Trainer, TrainState, make_trainer, update_keys
@@ -103,7 +103,7 @@ def parse_args(argv: list[str]) -> argparse.Namespace:
     parser.add_argument("--config", type=Path, default=DEFAULT_CONFIG)
     parser.add_argument("--set", dest="overrides", nargs="+", default=[],
                         metavar="SECTION.KEY=VALUE", help="config overrides")
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--seed", type=_seed, default=0)
     parser.add_argument("--out", type=Path, default=Path("benchmarks/results/flops.json"))
     parser.add_argument("--markdown", type=Path, default=Path("BENCHMARKS.md"))
     args = parser.parse_args(argv)

@@ -38,7 +38,7 @@ from typing import Any
 import jax
 import numpy as np
 
-from benchmarks.env import _positive_int, _rate, machine_info, machine_line, write_report
+from benchmarks.env import _positive_int, _rate, _seed, machine_info, machine_line, write_report
 from uavdef_jax.config import Config, load_config
 from uavdef_jax.training.program import Trainer, TrainState, make_trainer
 
@@ -71,7 +71,7 @@ def parse_args(argv: list[str]) -> argparse.Namespace:
                         metavar="SECTION.KEY=VALUE",
                         help="config overrides applied before the benchmark's own (the "
                              "config they give must be valid as it is)")
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--seed", type=_seed, default=0)
     parser.add_argument("--out", type=Path, default=Path("benchmarks/results/train.json"))
     parser.add_argument("--markdown", type=Path, default=Path("BENCHMARKS.md"))
     return parser.parse_args(argv)

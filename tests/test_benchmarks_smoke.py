@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib
 import json
 import sys
 from pathlib import Path
@@ -25,6 +26,18 @@ def test_prng_impl_option_names_the_impl_and_rejects_unknown_ones(capsys):
     with pytest.raises(SystemExit):
         env_bench.parse_args(["--quick", "--prng-impl", "no_such_impl"])
     assert "--prng-impl" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("module", ["flops", "train"])
+def test_seeds_beyond_32_bits_are_refused(module, capsys):
+    """2**32 would repeat seed 0's draws (JAX keeps a seed's low 32 bits)."""
+    parse_args = importlib.import_module(f"benchmarks.{module}").parse_args
+    assert parse_args(["--seed", str(2**32 - 1)]).seed == 2**32 - 1
+    for seed in (2**32, -1):
+        with pytest.raises(SystemExit) as exit_info:
+            parse_args(["--seed", str(seed)])
+        assert exit_info.value.code == 2
+        assert "expected an integer in [0, 2**32)" in capsys.readouterr().err
 
 
 def test_ours_runs_with_rbg_keys():
