@@ -89,10 +89,14 @@ def float32_problem(number: int | float) -> str | None:
     return None
 
 
+def _is_seed(value: Any) -> bool:
+    return (isinstance(value, numbers.Integral) and not isinstance(value, (bool, np.bool_))
+            and 0 <= value < SEED_LIMIT)
+
+
 def check_seed(value: Any, name: str = "seed") -> int:
     """`value` as a PRNG seed, an integer in [0, 2**32); ValueError naming `name` if not."""
-    if (isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Integral)
-            or not 0 <= value < SEED_LIMIT):
+    if not _is_seed(value):
         raise ValueError(f"{name}={short_repr(value)} is invalid: expected {SEED_RANGE} "
                          f"({SEED_REASON})")
     return int(value)
@@ -101,9 +105,7 @@ def check_seed(value: Any, name: str = "seed") -> int:
 def check_seeds(values: Any, name: str = "seeds") -> tuple[int, ...]:
     """A non-empty list of distinct seeds (`check_seed` each); ValueError naming `name`."""
     if (not isinstance(values, Sequence) or isinstance(values, str) or not values
-            or not all(isinstance(v, numbers.Integral) and not isinstance(v, (bool, np.bool_))
-                       and 0 <= v < SEED_LIMIT for v in values)
-            or len(set(values)) != len(values)):
+            or not all(map(_is_seed, values)) or len(set(values)) != len(values)):
         raise ValueError(f"{name}={short_repr(values)} is invalid: give distinct seeds, each "
                          f"{SEED_RANGE} ({SEED_REASON})")
     return tuple(int(v) for v in values)

@@ -21,9 +21,7 @@ from flax.core import FrozenDict
 
 from uavdef_jax.checks import (
     INT32_MAX,
-    SEED_LIMIT,
-    SEED_RANGE,
-    SEED_REASON,
+    check_seed,
     float32_problem,
     parse_number,
     short_repr,
@@ -415,9 +413,11 @@ def _check_type(name: str, value: Any, annotation: Any) -> Any:
 
 
 def _check_range(name: str, value: Any) -> None:
-    if name == "train.seed" and not 0 <= value < SEED_LIMIT:
-        raise ConfigError(f"{name}={short_repr(value)} is invalid: expected {SEED_RANGE} "
-                          f"({SEED_REASON})")
+    if name == "train.seed":
+        try:
+            check_seed(value, name)
+        except ValueError as error:
+            raise ConfigError(str(error)) from None
     largest = max(value) if isinstance(value, tuple) else value
     if name in _MAXIMUM and largest > _MAXIMUM[name]:
         shown = short_repr(list(value) if isinstance(value, tuple) else value)

@@ -188,10 +188,8 @@ def convert_field(name: str, kind: str, value: Any) -> Any:
                if isinstance(value, Sequence) and not isinstance(value, str) else [])
     if len(numbers) != 2 or None in numbers:
         _fail(name, value, "a pair of numbers (x, y)")
-    for number in numbers:
-        if float32_problem(number):
-            _fail(name, value, f"a pair of numbers (x, y), each "
-                  f"{float32_problem(number).removeprefix('expected ')}")
+    for problem in filter(None, map(float32_problem, numbers)):
+        _fail(name, value, f"a pair of numbers (x, y), each {problem.removeprefix('expected ')}")
     return tuple(float(number) for number in numbers)
 
 

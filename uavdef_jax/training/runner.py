@@ -8,9 +8,9 @@ and, every `checkpoint_every_chunks` chunks and at the end, writes a checkpoint.
 A resumed run continues from the latest checkpoint and reproduces the metrics
 the uninterrupted run would have written.
 
-Before anything is written the runner takes the run dir's lock (`lock_run_dir`:
-a second process on the dir is refused), checks the devices, that the run dir can
-be written, that a resume finds the checkpoints its metrics.csv says were written,
+Before anything is written the runner checks the devices, takes the run dir's lock
+(`lock_run_dir`: a second process on the dir is refused), and checks that the run dir
+can be written, that a resume finds the checkpoints its metrics.csv says were written,
 and that its disk can hold the checkpoints at their peak (`disk_plan`). A write
 that fails later (a full disk) stops the run with `RunWriteError`, leaving the
 latest complete checkpoint as it was. metrics.csv and config.yaml are fsynced
@@ -717,12 +717,12 @@ def run_members(members: Sequence[Member], resume: bool = False, progress: bool 
     the members' metrics.csv, to TensorBoard when tensorboardX is installed, to
     the progress bar with `progress`, and then to `progress_fn(chunk, rows)`
     (`uavdef_jax.training.progress`), on the writer process only (`is_writer`).
-    The caller holds the run dir's lock (`lock_run_dir`; `run_training` does).
+    The caller has checked the devices (`check_devices`) and holds the run dir's lock
+    (`lock_run_dir`), as `run_training` and `train_sweep` do.
     """
     members = _checked_members(members, batched)
     config = members[0].config
     swept, values = _traced_values(members, batched)
-    check_devices(config)
     _prepare_run_dirs(members, resume)
     logs = [MetricsLog(member.run_dir / METRICS_FILE) for member in members]
     chunk, metas = _resume_metas(members, logs) if resume else (None, [FRESH_META] * len(members))
