@@ -1,13 +1,10 @@
-# A harder scenario than configs/default.yaml, with the same learner: 3 UAVs (not 5),
-# an attack radius of 2 (not 3) and shots that kill with probability at most 0.6
-# (not 0.85). The intercept heuristic wins 73.9% of 2048 episodes here, pure
-# pursuit 29.3% (python -m uavdef_jax.rollout --policy intercept --num-uavs 3
-# --set attack_radius=2 --set kill_prob_max=0.6).
+# The learner of configs/default.yaml on the scenario hard-3uav-v1 (uavdef_jax/scenarios.py):
+# 3 UAVs (not 5), an attack radius of 2 (not 3) and shots that kill with probability at
+# most 0.6 (not 0.85). docs/scenarios.md gives the baselines' success there (intercept
+# about 74%, pure pursuit about 29% of 10,000 episodes).
 env:
-  num_uavs: 3
-  params:
-    attack_radius: 2.0
-    kill_prob_max: 0.6
+  scenario: hard-3uav-v1
+  params:  # the training reward's shaping (configs/default.yaml), on top of the scenario
     approach_coef: 0.0
     threat_coef: 2.0
     crash_reward: -100.0

@@ -25,6 +25,7 @@ NAMES = {
     "uavdef_jax.rollout": "uavdef-rollout",
     "uavdef_jax.experiments.sweep_eval": "uavdef-sweep-eval",
     "uavdef_jax.experiments.figures": "uavdef-figures",
+    "uavdef_jax.experiments.scenarios": "uavdef-scenarios",
 }
 
 

@@ -30,6 +30,7 @@ from uavdef_jax.checks import (
 from uavdef_jax.env.environment import make_params
 from uavdef_jax.env.params import EnvParams, convert_overrides
 from uavdef_jax.files import write_text_atomically
+from uavdef_jax.scenarios import get_scenario
 
 
 class ConfigError(ValueError):
@@ -51,14 +52,23 @@ REPLAY_RATIO_TOLERANCE = 0.25
 
 @dataclasses.dataclass(frozen=True)
 class EnvConfig:
-    """The simulator: swarm size and any `EnvParams` overrides (MODEL.md defaults)."""
+    """The simulator: swarm size and any `EnvParams` overrides (MODEL.md defaults).
+
+    scenario: a registered scenario (`uavdef_jax.scenarios`), or "" for MODEL.md's
+        model; its overrides come first, `params` on top. With a scenario,
+        `num_uavs` is the scenario's (a config that gives another is refused).
+    """
 
     num_uavs: int = 5
     params: Mapping[str, Any] = dataclasses.field(default_factory=FrozenDict)
+    scenario: str = ""
 
     def make_params(self, num_uavs: int | None = None) -> EnvParams:
         """Validated `EnvParams` (optionally for another swarm size, as in evaluation)."""
-        return make_params(self.num_uavs if num_uavs is None else num_uavs, **dict(self.params))
+        size = self.num_uavs if num_uavs is None else num_uavs
+        if self.scenario:
+            return get_scenario(self.scenario).make_params(size, **dict(self.params))
+        return make_params(size, **dict(self.params))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -311,6 +321,9 @@ class Config:
 # Fields that say how a run is stored, not what it computes: a resume may change them,
 # and they take no part in comparing a run's config with the one it was saved with.
 STORAGE_FIELDS = ("train.keep_checkpoints",)
+# Fields added after runs were saved without them, with the default that computes what
+# those runs computed: left out of the comparison at that default, so the runs still resume.
+LATER_FIELDS = {"env.scenario": ""}
 
 SECTIONS = {"env": EnvConfig, "agent": AgentConfig, "replay": ReplayConfig, "train": TrainConfig}
 
@@ -607,6 +620,23 @@ def learning_budget_problems(config: Config) -> list[str]:
     return problems
 
 
+def _with_scenario_size(env: EnvConfig, raw: Any) -> EnvConfig:
+    """`env` with its scenario's swarm size; ConfigError for an unknown scenario or an
+    `env.num_uavs` that contradicts it."""
+    if not env.scenario:
+        return env
+    try:
+        scenario = get_scenario(env.scenario)
+    except ValueError as error:
+        raise ConfigError(f"env.scenario: {error}") from None
+    given = raw.get("num_uavs") if isinstance(raw, Mapping) else None
+    if given is not None and given != scenario.num_uavs:
+        raise ConfigError(f"env.num_uavs={short_repr(given)} contradicts "
+                          f"env.scenario={scenario.name!r} ({scenario.num_uavs} UAVs): "
+                          f"drop env.num_uavs or set it to {scenario.num_uavs}")
+    return dataclasses.replace(env, num_uavs=scenario.num_uavs)
+
+
 def config_from_dict(raw: Any) -> Config:
     """A validated `Config` from a nested mapping (the YAML document)."""
     if raw is None:
@@ -619,6 +649,7 @@ def config_from_dict(raw: Any) -> Config:
         raise ConfigError(f"unknown section(s) {short_repr(unknown, 200)}; known sections: "
                           f"{list(SECTIONS)}")
     sections = {name: _build_section(name, cls, raw.get(name)) for name, cls in SECTIONS.items()}
+    sections["env"] = _with_scenario_size(sections["env"], raw.get("env"))
     config = _check_consistency(Config(**sections))
     for problem in learning_budget_problems(config):
         warnings.warn(problem, LearningBudgetWarning, stacklevel=2)
@@ -642,14 +673,19 @@ def config_to_dict(config: Config) -> dict[str, Any]:
 
 
 def computation_dict(config: Config | Mapping[str, Any]) -> dict[str, Any]:
-    """`config_to_dict(config)` (or such a dict) without the `STORAGE_FIELDS`: what must
-    be equal for two runs to compute the same thing."""
+    """`config_to_dict(config)` (or such a dict) without the `STORAGE_FIELDS`, nor the
+    `LATER_FIELDS` at their defaults: what must be equal for two runs to compute the
+    same thing."""
     raw = config_to_dict(config) if isinstance(config, Config) else config
     out = {name: dict(section) if isinstance(section, Mapping) else section
            for name, section in raw.items()}
     for field in STORAGE_FIELDS:
         section, key = field.split(".")
         if isinstance(out.get(section), dict):
+            out[section].pop(key, None)
+    for field, default in LATER_FIELDS.items():
+        section, key = field.split(".")
+        if isinstance(out.get(section), dict) and out[section].get(key, default) == default:
             out[section].pop(key, None)
     return out
 

@@ -31,6 +31,7 @@ from uavdef_jax.evaluation.policies import UncheckedPolicyWarning
 from uavdef_jax.evaluation.report import format_summary, positive_int
 from uavdef_jax.evaluation.run import EVAL_ROOT, LEARNED, evaluate_run, format_comparison
 from uavdef_jax.rundir import RunDirError
+from uavdef_jax.scenarios import SCENARIOS
 from uavdef_jax.training.checkpoint import CheckpointError
 
 COMMAND = "uavdef_jax.evaluate"
@@ -42,7 +43,11 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--run-dir", type=Path, default=None,
                         help="the training run's dir (omit it for a policy dir --checkpoint)")
     parser.add_argument("--num-uavs", type=positive_int, default=None,
-                        help="swarm size, 1..64 (default: the trained one)")
+                        help="swarm size, 1..64 (default: the trained one, or the scenario's)")
+    parser.add_argument("--scenario", default=None, metavar="NAME",
+                        help=f"evaluate in a registered scenario, of {list(SCENARIOS)} "
+                             f"(default: the env it was trained in); writes "
+                             f"eval_<scenario>.json beside eval.json")
     parser.add_argument("--episodes", type=positive_int, default=None,
                         help="episodes per policy (default: the config's train.eval_episodes)")
     parser.add_argument("--checkpoint", type=Path, default=None,
@@ -73,12 +78,15 @@ def main(argv: list[str] | None = None) -> int:
             result = evaluate_run(args.run_dir, num_uavs=args.num_uavs, episodes=args.episodes,
                                   seed=args.seed, checkpoint=args.checkpoint,
                                   figures=not args.no_figures, baselines=args.baselines,
-                                  out_dir=args.out, num_devices=args.devices)
+                                  out_dir=args.out, num_devices=args.devices,
+                                  scenario=args.scenario)
     except (ConfigError, CheckpointError, RunDirError, DeviceError, ValueError,
             OSError) as error:
         return cli.report_error(COMMAND, error)
     print(f"checkpoint {result['checkpoint']} (trained with {result['train_num_uavs']} UAVs), "
-          f"evaluated with {result['num_uavs']} UAVs, seed {result['seed']}")
+          f"evaluated with {result['num_uavs']} UAVs"
+          + (f" in scenario {result['scenario']}" if result["scenario"] else "")
+          + f", seed {result['seed']}")
     print(format_summary(LEARNED, result[LEARNED]))
     print(format_comparison(result))
     for note in result["notes"]:

@@ -44,3 +44,21 @@ def fsync_file(path: str | os.PathLike) -> None:
         os.fsync(descriptor)
     finally:
         os.close(descriptor)
+
+
+def check_output_file(path: str | os.PathLike, what: str) -> None:
+    """Refuse, before any work, an output file that cannot be written: `path` is a dir,
+    or one of its parents is a file. `what` names it in the error (e.g. ``--json``).
+
+    Raises:
+        ValueError: naming `what` and `path`.
+        OSError: a path the OS refuses (e.g. a name too long).
+    """
+    target = Path(path)
+    if target.is_dir():
+        raise ValueError(f"{what} {str(target)!r} is a directory, not a file")
+    for parent in target.parents:
+        if parent.exists():
+            if not parent.is_dir():
+                raise ValueError(f"{what} {str(target)!r}: {str(parent)!r} is a file")
+            return

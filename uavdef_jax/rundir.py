@@ -52,9 +52,10 @@ class RunWriteError(RunDirError):
     """A file of the run could not be written (a full disk, a dir without write access)."""
 
 
-def eval_copy_file(num_uavs: int) -> str:
-    """The name of the copy of eval.json that a later evaluation at another size keeps."""
-    return f"eval_{num_uavs}uav.json"
+def eval_copy_file(num_uavs: int, scenario: str | None = None) -> str:
+    """The name of the copy of eval.json that a later evaluation at another size (or in
+    another scenario) keeps."""
+    return f"eval_{num_uavs}uav.json" if scenario is None else f"eval_{scenario}.json"
 
 
 def _checked(test: Callable[[Path], bool], path: Path) -> bool:

@@ -191,15 +191,25 @@ def make_params(num_uavs: int = 5, **overrides: Any) -> EnvParams:
     return validate_params(EnvParams(num_uavs=num_uavs, **convert_overrides(overrides)))
 
 
-def make(num_uavs: int = 5, **overrides: Any) -> tuple[UAVDefenseEnv, EnvParams]:
+def make(num_uavs: int | str = 5, **overrides: Any) -> tuple[UAVDefenseEnv, EnvParams]:
     """Create the env and its validated params.
 
     Args:
-        num_uavs: swarm size, 1..64.
-        **overrides: any `EnvParams` field (see its docstring for units).
+        num_uavs: swarm size, 1..64, or the name of a registered scenario
+            (`uavdef_jax.scenarios.SCENARIOS`, e.g. ``"hard-3uav-v1"``), which sets the
+            swarm size and its own `EnvParams` overrides.
+        **overrides: any `EnvParams` field (see its docstring for units); on top of a
+            scenario's values.
 
     Returns:
         `(env, params)`; call `env.reset(key, params)` and
         `env.step(key, state, action, params)` for one episode and `vmap` them.
+
+    Raises:
+        ValueError: an unknown scenario, field or invalid value, naming it.
     """
+    if isinstance(num_uavs, str):
+        from uavdef_jax.scenarios import make_params as scenario_params
+
+        return UAVDefenseEnv(), scenario_params(num_uavs, **overrides)
     return UAVDefenseEnv(), make_params(num_uavs, **overrides)

@@ -21,7 +21,7 @@ import jax.numpy as jnp
 
 from uavdef_jax.agents.ddpg import DDPG, Params, make_ddpg
 from uavdef_jax.agents.networks import Actor
-from uavdef_jax.config import Config, load_config
+from uavdef_jax.config import Config, EnvConfig, load_config
 from uavdef_jax.env.params import EnvParams
 from uavdef_jax.rundir import (
     CONFIG_FILE,
@@ -30,6 +30,7 @@ from uavdef_jax.rundir import (
     is_policy_dir,
     load_run_config,
 )
+from uavdef_jax.scenarios import get_scenario
 from uavdef_jax.training.checkpoint import (
     BEST,
     CheckpointError,
@@ -108,6 +109,32 @@ class LoadedPolicy(NamedTuple):
     def greedy(self) -> GreedyPolicy:
         """The greedy policy of this actor; call it (or roll it out) with `actor_params`."""
         return GreedyPolicy(self.agent.actor)
+
+
+# What a trained actor needs of the env it plays: the observation it reads and its bounds.
+POLICY_FIELDS = ("observation_mode", "num_neighbours", "accel_tangential_max",
+                 "accel_normal_max")
+
+
+def evaluation_params(env_config: EnvConfig, scenario: str | None = None,
+                      num_uavs: int | None = None) -> EnvParams:
+    """The env a trained policy is evaluated in: its training env or, with `scenario`, a
+    registered scenario; at `num_uavs` UAVs (default: that env's own swarm size).
+
+    Raises:
+        ValueError: an unknown scenario, or one whose observation or action bounds
+            (`POLICY_FIELDS`) differ from those the policy was trained with.
+    """
+    if scenario is None:
+        return env_config.make_params(num_uavs)
+    trained = env_config.make_params()
+    params = get_scenario(scenario).make_params(num_uavs)
+    differ = [f"{name} {getattr(trained, name)!r} (trained) vs {getattr(params, name)!r}"
+              for name in POLICY_FIELDS if getattr(trained, name) != getattr(params, name)]
+    if differ:
+        raise ValueError(f"the policy cannot play scenario {scenario!r}: "
+                         f"{'; '.join(differ)}")
+    return params
 
 
 def restore_actor(agent: DDPG, params: EnvParams, path: Path) -> Params:

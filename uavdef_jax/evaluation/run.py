@@ -22,7 +22,11 @@ from uavdef_jax.env.environment import UAVDefenseEnv
 from uavdef_jax.env.params import EnvParams
 from uavdef_jax.evaluation.keys import evaluation_keys
 from uavdef_jax.evaluation.outputs import check_output_dir
-from uavdef_jax.evaluation.policies import LoadedPolicy, load_evaluated_policy
+from uavdef_jax.evaluation.policies import (
+    LoadedPolicy,
+    evaluation_params,
+    load_evaluated_policy,
+)
 from uavdef_jax.evaluation.report import write_json
 from uavdef_jax.evaluation.rollouts import ParametricPolicy, record_episode, run_episodes
 from uavdef_jax.evaluation.stats import summarize_outcomes
@@ -82,7 +86,8 @@ def evaluate_run(run_dir: str | Path | None, num_uavs: int | None = None,
                  episodes: int | None = None, seed: int = 0,
                  checkpoint: str | Path | None = None, figures: bool = True,
                  baselines: Sequence[str] | None = None,
-                 out_dir: str | Path | None = None, num_devices: int = 1) -> dict[str, Any]:
+                 out_dir: str | Path | None = None, num_devices: int = 1,
+                 scenario: str | None = None) -> dict[str, Any]:
     """Evaluate a greedy policy and the baselines on the same episodes; write eval.json.
 
     Args:
@@ -100,19 +105,22 @@ def evaluate_run(run_dir: str | Path | None, num_uavs: int | None = None,
             (default: `output_dir`: the run dir, or `EVAL_ROOT/<policy dir name>`); never
             a file, inside a policy dir, or inside a run's checkpoints/ or best_policy/.
         num_devices: split the episodes over this many devices (the same results).
+        scenario: a registered scenario to evaluate in (`evaluation_params`; default:
+            the env the policy was trained in).
 
     Returns:
         The JSON-ready result that was written to `out_dir/eval.json` and
-        `out_dir/eval_<num_uavs>uav.json`: `learned` and `baselines[name]`
-        summaries (`summarize_outcomes`), `comparison[name]` (a `VERDICTS` key),
+        `out_dir/eval_<num_uavs>uav.json` (`eval_<scenario>.json` with a scenario):
+        `learned` and `baselines[name]` summaries (`summarize_outcomes`),
+        `comparison[name]` (a `VERDICTS` key),
         the settings, `files` written and `notes` on anything skipped.
 
     Raises:
         RunDirError, ConfigError: no usable run in `run_dir` and no policy dir, or
             an `out_dir` that `output_dir` refuses.
         CheckpointError: no, partial or incompatible checkpoint or policy dir.
-        ValueError: `num_uavs` outside 1..64, `episodes` < 1, a `seed` outside [0, 2**32)
-            or an unknown baseline.
+        ValueError: `num_uavs` outside 1..64, `episodes` < 1, a `seed` outside [0, 2**32),
+            an unknown baseline, or a scenario the policy cannot play.
         OSError: a path the OS refuses (a name too long), or a failed write.
     """
     check_seed(seed)
@@ -124,7 +132,7 @@ def evaluate_run(run_dir: str | Path | None, num_uavs: int | None = None,
     out_dir = output_dir(loaded, out_dir)
     config = loaded.config
     episodes = config.train.eval_episodes if episodes is None else episodes
-    params = config.env.make_params(num_uavs)
+    params = evaluation_params(config.env, scenario, num_uavs)
     num_uavs = params.num_uavs
     env = UAVDefenseEnv()
     key_eval, key_plot = evaluation_keys(seed)
@@ -150,6 +158,7 @@ def evaluate_run(run_dir: str | Path | None, num_uavs: int | None = None,
         "checkpoint_chunks": loaded.meta.get("chunks"),
         "num_uavs": num_uavs,
         "train_num_uavs": config.env.num_uavs,
+        "scenario": scenario or config.env.scenario or None,
         "episodes": episodes,
         "seed": seed,
         LEARNED: learned,
@@ -161,7 +170,7 @@ def evaluate_run(run_dir: str | Path | None, num_uavs: int | None = None,
     }
     if figures:
         result["files"] += write_figures(out_dir, loaded, params, key_plot, notes)
-    eval_path, copy_path = out_dir / EVAL_FILE, out_dir / eval_copy_file(num_uavs)
+    eval_path, copy_path = out_dir / EVAL_FILE, out_dir / eval_copy_file(num_uavs, scenario)
     result["files"] += [str(eval_path), str(copy_path)]
     write_json(eval_path, result)
     write_json(copy_path, result)

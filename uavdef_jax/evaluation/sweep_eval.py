@@ -20,7 +20,7 @@ from uavdef_jax.baselines import POLICIES, get_policy, require_paper_observation
 from uavdef_jax.checks import check_seed
 from uavdef_jax.env.environment import UAVDefenseEnv
 from uavdef_jax.evaluation.keys import evaluation_keys
-from uavdef_jax.evaluation.policies import load_run_policy
+from uavdef_jax.evaluation.policies import evaluation_params, load_run_policy
 from uavdef_jax.evaluation.report import write_json
 from uavdef_jax.evaluation.rollouts import EpisodeOutcomes, run_episodes
 from uavdef_jax.evaluation.stats import GUIDANCE_NAMES, seed_spread, summarize_outcomes
@@ -56,20 +56,24 @@ def aggregate_seeds(per_seed: dict[int, EpisodeOutcomes]) -> dict[str, Any]:
     }
 
 
-def evaluate_sweep(run_dir: str | Path, sizes: Sequence[int], episodes: int, seed: int = 0,
-                   checkpoint: str = BEST, baselines: Sequence[str] | None = None,
-                   num_devices: int = 1) -> dict[str, Any]:
+def evaluate_sweep(run_dir: str | Path, sizes: Sequence[int] | None, episodes: int,
+                   seed: int = 0, checkpoint: str = BEST,
+                   baselines: Sequence[str] | None = None, num_devices: int = 1,
+                   scenario: str | None = None) -> dict[str, Any]:
     """Evaluate each seed's policy at every swarm size in `sizes`; write sweep_eval.json.
 
     Args:
         run_dir: a dir of `seed_<s>/` runs (`train.py --seeds`).
-        sizes: swarm sizes, each 1..64.
+        sizes: swarm sizes, each 1..64 (None: the scenario's, else the trained one).
         episodes: episodes per policy and size (the same episodes for every policy).
         seed: PRNG seed of the evaluation episodes, an integer in [0, 2**32).
         checkpoint: ``best`` (the policy kept for its greedy success) or ``latest``.
             Seeds of one config share one compiled rollout per swarm size.
         baselines: names from `POLICIES` to play the same episodes (default: all).
         num_devices: split the episodes over this many devices (the same results).
+        scenario: a registered scenario to evaluate in (`evaluation_params`; default:
+            the env the seeds were trained in). Sizes of an earlier call are kept only
+            when it evaluated the same scenario.
 
     Returns:
         The JSON-ready result: `sizes[str(n)]` from `aggregate_seeds` (with its
@@ -79,7 +83,7 @@ def evaluate_sweep(run_dir: str | Path, sizes: Sequence[int], episodes: int, see
     check_seed(seed)
     if episodes < 1:
         raise ValueError(f"episodes={episodes} must be >= 1")
-    if not sizes:
+    if sizes is not None and not sizes:
         raise ValueError("give at least one swarm size")
     baseline_policies = {name: get_policy(name) for name in
                          (POLICIES if baselines is None else baselines)}
@@ -87,6 +91,8 @@ def evaluate_sweep(run_dir: str | Path, sizes: Sequence[int], episodes: int, see
     policies = {s: load_run_policy(path, None if checkpoint == LATEST else checkpoint)
                 for s, path in seed_dirs(run_dir).items()}
     env_config = next(iter(policies.values())).config.env
+    if sizes is None:
+        sizes = [evaluation_params(env_config, scenario).num_uavs]
     env = UAVDefenseEnv()
     key = evaluation_keys(seed)[0]
     result: dict[str, Any] = {
@@ -95,12 +101,13 @@ def evaluate_sweep(run_dir: str | Path, sizes: Sequence[int], episodes: int, see
         "checkpoints": {str(s): {"path": str(p.checkpoint), "chunks": p.meta.get("chunks")}
                         for s, p in policies.items()},
         "train_num_uavs": env_config.num_uavs,
+        "scenario": scenario or env_config.scenario or None,
         "sizes": {}, "baselines": {}, "seconds": {},
     }
     _keep_earlier_sizes(result, run_dir / SWEEP_EVAL_FILE)
     for size in sizes:
         start = time.perf_counter()
-        params = env_config.make_params(size)
+        params = evaluation_params(env_config, scenario, size)
         per_seed = {s: run_episodes(env, p.greedy, params, key, episodes, num_devices,
                                     p.actor_params) for s, p in policies.items()}
         result["sizes"][str(size)] = {"episodes": episodes, **aggregate_seeds(per_seed)}
@@ -125,7 +132,8 @@ def _keep_earlier_sizes(result: dict[str, Any], path: Path) -> None:
     if not path.exists():
         return
     earlier = json.loads(path.read_text())
-    if all(earlier.get(k) == result[k] for k in ("seed", "seeds", "checkpoint", "checkpoints")):
+    if all(earlier.get(k) == result[k] for k in ("seed", "seeds", "checkpoint", "checkpoints",
+                                                  "scenario")):
         for part in ("sizes", "baselines", "seconds"):
             result[part].update(earlier.get(part, {}))
 

@@ -26,6 +26,7 @@ from uavdef_jax.devices import DeviceError, start_devices
 from uavdef_jax.evaluation.report import positive_int
 from uavdef_jax.evaluation.sweep_eval import LATEST, evaluate_sweep, format_table
 from uavdef_jax.rundir import SWEEP_EVAL_FILE, RunDirError
+from uavdef_jax.scenarios import SCENARIOS
 from uavdef_jax.training.checkpoint import BEST, CheckpointError
 
 COMMAND = "uavdef_jax.experiments.sweep_eval"
@@ -36,8 +37,12 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser = cli.parser(COMMAND, __doc__)
     parser.add_argument("--run-dir", type=Path, required=True,
                         help="dir of seed_<s>/ runs (train.py --seeds)")
-    parser.add_argument("--num-uavs", type=positive_int, nargs="+", default=[5],
-                        help="swarm sizes to evaluate at, each 1..64 (default: 5)")
+    parser.add_argument("--num-uavs", type=positive_int, nargs="+", default=None,
+                        help="swarm sizes to evaluate at, each 1..64 (default: the "
+                             "scenario's, or the trained one)")
+    parser.add_argument("--scenario", default=None, metavar="NAME",
+                        help=f"evaluate in a registered scenario, of {list(SCENARIOS)} "
+                             f"(default: the env the seeds were trained in)")
     parser.add_argument("--episodes", type=positive_int, default=10000,
                         help="episodes per policy and size (default: 10000)")
     parser.add_argument("--checkpoint", choices=[BEST, LATEST], default=BEST,
@@ -58,7 +63,7 @@ def main(argv: list[str] | None = None) -> int:
         start_devices()
         result = evaluate_sweep(args.run_dir, args.num_uavs, args.episodes, seed=args.seed,
                                 checkpoint=args.checkpoint, baselines=args.baselines,
-                                num_devices=args.devices)
+                                num_devices=args.devices, scenario=args.scenario)
     except (ConfigError, CheckpointError, RunDirError, DeviceError, ValueError,
             OSError) as error:
         return cli.report_error(COMMAND, error)
