@@ -3,6 +3,9 @@
 `rollouts` plays a policy (a baseline, or a parametric one such as the greedy
 actor with its parameters as an argument) on a batch of episodes; `stats`
 summarises the outcomes; `keys` is the evaluation's own PRNG stream;
+`protocol` has the benchmark's statistics across seeds and scenarios (IQM,
+stratified bootstrap intervals, probability of improvement, performance
+profiles; docs/protocol.md);
 `policies` loads trained policies from run dirs, checkpoints and exported
 policy dirs; `run`, `sweep_eval`, `paper_figures` and `export` are the
 libraries behind the commands `uavdef_jax.evaluate`, `.experiments.sweep_eval`,
@@ -10,6 +13,18 @@ libraries behind the commands `uavdef_jax.evaluate`, `.experiments.sweep_eval`,
 """
 
 from uavdef_jax.evaluation.keys import EVALUATION_STREAM, evaluation_keys
+from uavdef_jax.evaluation.protocol import (
+    aggregate,
+    interquartile_mean,
+    mean_score,
+    median_score,
+    optimality_gap,
+    performance_profile,
+    probability_of_improvement,
+    probability_of_improvement_ci,
+    stratified_bootstrap_ci,
+    success_intervals,
+)
 from uavdef_jax.evaluation.rollouts import (
     EpisodeOutcomes,
     ParametricPolicy,
@@ -25,10 +40,20 @@ __all__ = [
     "EpisodeOutcomes",
     "ParametricPolicy",
     "Trajectory",
+    "aggregate",
     "evaluation_keys",
+    "interquartile_mean",
+    "mean_score",
+    "median_score",
+    "optimality_gap",
+    "performance_profile",
     "play_first_episodes",
+    "probability_of_improvement",
+    "probability_of_improvement_ci",
     "record_episode",
     "run_episodes",
+    "stratified_bootstrap_ci",
+    "success_intervals",
     "summarize_outcomes",
     "wilson_interval",
 ]
