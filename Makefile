@@ -8,7 +8,7 @@ STAMP := $(VENV)/.installed-dev
 BENCH_STAMP := $(VENV)/.installed-bench
 RUN_DIR ?= runs/default
 
-.PHONY: install test lint train demo bench results clean
+.PHONY: install test lint train demo bench results leaderboard clean
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -69,6 +69,12 @@ results: $(STAMP)
 		--force
 	$(PY) -m uavdef_jax.experiments.figures --sweep runs/default-seeds --policy pretrained/default-5uav \
 		--out docs/figures
+
+# Every method on every scenario (docs/leaderboard.md, docs/leaderboard.json and
+# docs/figures/leaderboard.png; docs/protocol.md): hours on a 2-core CPU, each result kept
+# as soon as it exists, so it can be interrupted and called again.
+leaderboard: $(STAMP)
+	$(PY) -m uavdef_jax.experiments.leaderboard
 
 # Every benchmark (sized to take under ~40 minutes on a 2-core CPU), rewriting its section of
 # BENCHMARKS.md and its JSON in benchmarks/results; the figures last, from those JSONs.

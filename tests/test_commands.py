@@ -17,7 +17,8 @@ COMMANDS = {target.partition(":")[0] for target in SCRIPTS.values()}
 
 def test_every_console_script_resolves_to_a_main():
     assert set(SCRIPTS) == {"uavdef-train", "uavdef-evaluate", "uavdef-export", "uavdef-rollout",
-                            "uavdef-sweep-eval", "uavdef-figures", "uavdef-scenarios"}
+                            "uavdef-sweep-eval", "uavdef-figures", "uavdef-scenarios",
+                            "uavdef-leaderboard"}
     for target in SCRIPTS.values():
         module, _, attribute = target.partition(":")
         assert attribute == "main"

@@ -26,6 +26,7 @@ NAMES = {
     "uavdef_jax.experiments.sweep_eval": "uavdef-sweep-eval",
     "uavdef_jax.experiments.figures": "uavdef-figures",
     "uavdef_jax.experiments.scenarios": "uavdef-scenarios",
+    "uavdef_jax.experiments.leaderboard": "uavdef-leaderboard",
 }
 
 

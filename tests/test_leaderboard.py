@@ -1,0 +1,91 @@
+"""The leaderboard: methods run once and kept, the learner resumed, the tables and figure."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+from tiny_runs import ROOT, canonical_overrides, copy_run, shared_run
+
+from uavdef_jax.config import load_config
+from uavdef_jax.experiments import leaderboard
+from uavdef_jax.scenarios import SCENARIOS
+
+SCENARIO = "paper-5uav-v1"  # the env of the canonical tiny run (configs/paper.yaml)
+
+
+def test_the_learner_trains_the_default_config_on_each_scenario_with_its_budget():
+    hard = leaderboard.learner_config("hard-3uav-v1")
+    default = load_config(ROOT / "configs/default.yaml")
+    assert (hard.env.scenario, hard.env.num_uavs) == ("hard-3uav-v1", 3)
+    assert hard.agent == default.agent and hard.replay == default.replay
+    assert dict(hard.env.params) == dict(default.env.params)
+    assert hard.train.total_env_steps == leaderboard.DEFAULT_BUDGET[0]
+    big = leaderboard.learner_config("sparse-kill-30uav-v1")
+    assert (big.train.total_env_steps, big.train.num_envs) == \
+        leaderboard.LEARNER_BUDGETS["sparse-kill-30uav-v1"]
+    assert set(leaderboard.LEARNER_BUDGETS) <= set(SCENARIOS)
+
+
+@pytest.mark.parametrize("rates, improving", [
+    ([0.1, 0.5, 0.80, 0.80, 0.80, 0.80, 0.80, 0.81], False),  # flat: within 2 SE of 4096
+    ([0.1, 0.3, 0.50, 0.60, 0.65, 0.70, 0.75, 0.85], True),   # the last quarter is best
+    ([0.1, 0.9, 0.85, 0.80, 0.80, 0.80, 0.80, 0.80], False),  # peaked early
+])
+def test_a_learner_still_improving_at_its_end_is_flagged(rates, improving):
+    curve = [(1000 * i, rate) for i, rate in enumerate(rates)]
+    verdict = leaderboard.still_improving(curve, episodes=4096)
+    assert verdict["improving"] is improving
+    assert verdict["best_in_last_quarter"] == max(rates[6:])
+    assert leaderboard.still_improving(curve[:3], 4096)["improving"] is None
+
+
+def _board_args(tmp_path, *extra):
+    return ["--scenarios", SCENARIO, "--episodes", "16", "--no-progress",
+            "--run-root", str(tmp_path / "runs"), "--out", str(tmp_path / "board.md"),
+            "--json", str(tmp_path / "board.json"), "--figure", str(tmp_path / "board.png"),
+            *extra]
+
+
+def test_methods_run_once_are_kept_and_the_board_is_written(tmp_path, monkeypatch, capsys):
+    canonical = load_config(ROOT / "configs/paper.yaml",
+                            [*canonical_overrides(), "train.total_env_steps=800"])
+    monkeypatch.setattr(leaderboard, "learner_config", lambda scenario: canonical)
+    copy_run(shared_run("seeds"), tmp_path / "runs" / SCENARIO)
+    args = _board_args(tmp_path, "--methods", "intercept", "learner", "--seeds", "0", "1")
+    assert leaderboard.main(args) == 0
+    assert f"{SCENARIO}: learner ..." in capsys.readouterr().out
+    board = json.loads((tmp_path / "board.json").read_text())
+    row = board["scenarios"][SCENARIO]
+    assert set(row) == {"intercept", "learner"}
+    learner = row["learner"]
+    assert set(learner["per_seed"]) == {"0", "1"} and learner["summary"]["episodes"] == 32
+    assert learner["budget"] == {"total_env_steps": 800, "num_envs": 8}
+    assert set(learner["still_improving"]) == {"0", "1"}
+    assert row["intercept"]["summary"]["episodes"] == 16
+    aggregates = board["summary"]["aggregates"]
+    assert set(aggregates) == {"intercept", "learner"}
+    iqm = aggregates["learner"]["iqm"]
+    assert iqm["low"] <= iqm["point"] <= iqm["high"]
+    text = (tmp_path / "board.md").read_text()
+    assert f"| `{SCENARIO}` |" in text and "not run" in text and "privileged" in text
+    assert (tmp_path / "board.png").stat().st_size > 10_000
+    # A second call finds everything done; other settings run the method again.
+    assert leaderboard.main(args) == 0
+    assert "..." not in capsys.readouterr().out
+    assert json.loads((tmp_path / "board.json").read_text())["scenarios"] == board["scenarios"]
+    assert leaderboard.main(_board_args(tmp_path, "--methods", "intercept",
+                                        "--episodes", "24")) == 0
+    assert f"{SCENARIO}: intercept ..." in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("extra, message", [
+    (["--scenarios", "nope"], "unknown scenario(s) ['nope']"),
+    (["--seeds", "0", "0"], "seeds"),
+    (["--json", "{tmp}"], "is a directory"),
+])
+def test_bad_input_is_refused_before_any_work(tmp_path, capsys, extra, message):
+    extra = [arg.format(tmp=tmp_path) for arg in extra]
+    assert leaderboard.main(_board_args(tmp_path) + extra) == 2
+    assert message in capsys.readouterr().err
+    assert not (tmp_path / "board.md").exists()
