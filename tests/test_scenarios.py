@@ -156,3 +156,19 @@ def test_the_scenario_table_is_generated_from_its_json():
                  for row in result["scenarios"].values()]
     assert result["episodes"] >= 10000
     assert max(intercept) >= 0.99 and min(intercept) <= 0.30
+
+
+def test_evaluate_plays_a_trained_policy_in_a_scenario(tmp_path):
+    from uavdef_jax.evaluation.run import evaluate_run
+
+    result = evaluate_run(None, checkpoint=ROOT / "pretrained/default-5uav", episodes=8,
+                          figures=False, baselines=[], out_dir=tmp_path,
+                          scenario="lone-1uav-v1")
+    assert (result["scenario"], result["num_uavs"], result["train_num_uavs"]) == (
+        "lone-1uav-v1", 1, 5)
+    saved = json.loads((tmp_path / "eval_lone-1uav-v1.json").read_text())
+    assert saved["learned"]["episodes"] == 8 and saved["scenario"] == "lone-1uav-v1"
+    with pytest.raises(ValueError, match="cannot play scenario 'sparse-kill-30uav-v1'"):
+        evaluate_run(None, checkpoint=ROOT / "pretrained/default-5uav", episodes=8,
+                     figures=False, baselines=[], out_dir=tmp_path,
+                     scenario="sparse-kill-30uav-v1")
