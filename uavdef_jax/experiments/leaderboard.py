@@ -57,11 +57,14 @@ DEFAULT_CONFIG = Path(__file__).resolve().parents[2] / "configs" / "default.yaml
 EVALUATION_SEED = 0  # every method plays the episodes of this evaluation seed
 
 # The learner's budget per scenario: (train.total_env_steps, train.num_envs); the default
-# config's own (4.48M env steps at 4096 env slots, about 12 minutes a seed at 5 UAVs on 2
-# cores) unless a scenario says otherwise. 30 UAVs make every env step 6x the agent steps
-# of 5: 1024 env slots and 1.6M env steps hold its agent steps to 2x the default's.
+# config's own (4.48M env steps at 4096 env slots) unless a scenario says otherwise.
+# - paper-5uav-v1: half of it; the default learner passes 99% greedy success within its
+#   first fifth on this task (README, "Results").
+# - sparse-kill-30uav-v1: 30 UAVs make every env step 6x the agent steps of 5: 1024 env
+#   slots and 1.6M env steps hold its agent steps to 2.2x the default's.
 DEFAULT_BUDGET = (4_480_000, 4096)
 LEARNER_BUDGETS: dict[str, tuple[int, int]] = {
+    "paper-5uav-v1": (2_240_000, 4096),
     "sparse-kill-30uav-v1": (1_638_400, 1024),
 }
 # A learner counts as still improving when the best greedy success of its last quarter
