@@ -87,16 +87,25 @@ def intercept_policy(key: jax.Array, obs: jax.Array, params: EnvParams) -> jax.A
     and enemy speed; for a pure-pursuit enemy it is a close approximation), aims
     at the point the enemy will reach after the time-to-go of a head-on meeting,
     and brakes to its minimum speed within BRAKE_TIME of it, which lengthens the
-    time the enemy spends inside the attack radius.
+    time the enemy spends inside the attack radius (`intercept_actions`).
     """
     del key
     view = decode_observation(obs, params)
     predict = jax.vmap(enemy_velocity, in_axes=(0, 0, None, None))
     enemy_vel = predict(view.enemy, view.target, COLLISION_COURSE, params)  # [N, 2]
+    return intercept_actions(view._replace(enemy_vel=enemy_vel), params)
+
+
+def intercept_actions(view: OwnView, params: EnvParams) -> jax.Array:
+    """The intercept heuristic's action [N, 2] given what each UAV takes to be the scene.
+
+    `view.enemy_vel` is the enemy velocity each UAV predicts (units/s); the other
+    fields are positions (field units) and velocities (units/s), as `OwnView`.
+    """
     distance = norm(view.enemy - view.pos)
     time_to_go = distance / (params.enemy_speed + norm(view.vel))
     lead = jnp.minimum(time_to_go, norm(view.target - view.enemy) / params.enemy_speed)
-    aim_point = view.enemy + lead[:, None] * enemy_vel
+    aim_point = view.enemy + lead[:, None] * view.enemy_vel
     throttle = jnp.where(time_to_go < BRAKE_TIME, -params.accel_tangential_max,
                          params.accel_tangential_max)
     return steer(view.vel, aim_point - view.pos, throttle, params)

@@ -66,6 +66,26 @@ def play_first_episodes(env: UAVDefenseEnv, act, params: EnvParams, key: jax.Arr
     With a `mesh` (one `data` axis) the episodes are split over its devices
     (XLA partitions the loop); the results are those of one device.
     """
+    def act_with_carry(act_key, obs, state, done, carry):
+        del state, done
+        return act(act_key, obs), carry
+
+    return play_first_episodes_with_carry(env, act_with_carry, params, key, num_episodes, (),
+                                          mesh)[0]
+
+
+def play_first_episodes_with_carry(env: UAVDefenseEnv, act, params: EnvParams, key: jax.Array,
+                                   num_episodes: int, carry: Any,
+                                   mesh: Mesh | None = None) -> tuple[tuple[jax.Array, ...], Any]:
+    """`play_first_episodes` for an actor with a memory, which may read the env state:
+    its results and the actor's final carry.
+
+    `act(key, obs [E, N, D], state, done [E], carry) -> (action [E, N, 2], carry)` acts
+    on all episodes at once (`done`: the episodes that have already ended, whose actions
+    are ignored); `carry` is its initial memory (any pytree). The episodes, and
+    the env's draws on every step, are those of `play_first_episodes` with the same
+    `key`: `act` gets a key of its own stream, never the env's step keys.
+    """
     def spread(tree):
         if mesh is None:
             return tree
@@ -83,13 +103,13 @@ def play_first_episodes(env: UAVDefenseEnv, act, params: EnvParams, key: jax.Arr
 
     bound = jnp.stack([params.accel_tangential_max, params.accel_normal_max])
 
-    def not_all_done(carry):
-        return ~jnp.all(carry[3])
+    def not_all_done(loop):
+        return ~jnp.all(loop[3])
 
-    def body(carry):
-        obs, state, key, done, outcome, guidance, length, crashes, at_bound = carry
+    def body(loop):
+        obs, state, key, done, outcome, guidance, length, crashes, at_bound, carry = loop
         key, act_key, step_key = jax.random.split(key, 3)
-        action = act(act_key, obs)
+        action, carry = act(act_key, obs, state, done, carry)
         near_bound = jnp.abs(action) >= AT_BOUND * bound  # [E, N, 2]
         at_bound = at_bound + jnp.where(done[:, None], 0,
                                         jnp.sum(near_bound, axis=1, dtype=jnp.int32))
@@ -101,11 +121,21 @@ def play_first_episodes(env: UAVDefenseEnv, act, params: EnvParams, key: jax.Arr
         guidance = jnp.where(ends_now, info["guidance"], guidance)
         length = jnp.where(ends_now, info["episode_length"], length)
         crashes = jnp.where(ends_now, jnp.sum(info["crashed"], axis=-1), crashes)
-        return obs, state, key, done | ends_now, outcome, guidance, length, crashes, at_bound
+        return (obs, state, key, done | ends_now, outcome, guidance, length, crashes, at_bound,
+                carry)
 
     init = (obs, state, reset_keys[0], zeros.astype(bool), zeros, zeros, zeros, zeros,
-            jnp.zeros((num_episodes, 2), jnp.int32))
-    return jax.lax.while_loop(not_all_done, body, init)[4:]
+            jnp.zeros((num_episodes, 2), jnp.int32), carry)
+    final = jax.lax.while_loop(not_all_done, body, init)
+    return final[4:9], final[9]
+
+
+def as_outcomes(raw: tuple[jax.Array, ...], params: EnvParams) -> EpisodeOutcomes:
+    """`EpisodeOutcomes` of what `play_first_episodes` returns (on the host; at_bound as
+    the share of each episode's UAV-cycles)."""
+    outcome, guidance, length, crashes, at_bound = (np.asarray(a) for a in raw)
+    return EpisodeOutcomes(outcome, guidance, length, crashes,
+                           at_bound=at_bound / (length[:, None] * params.num_uavs))
 
 
 def bind_parameters(policy: Policy | ParametricPolicy, policy_params: Any) -> Policy:
@@ -145,11 +175,8 @@ def run_episodes(
     if num_episodes < 1:
         raise ValueError(f"num_episodes={num_episodes} must be >= 1")
     mesh = device_mesh(num_devices) if num_devices > 1 else None
-    outcome, guidance, length, crashes, at_bound = (
-        np.asarray(a) for a in _first_episodes(env, policy, params, key, num_episodes, mesh,
-                                           policy_params))
-    return EpisodeOutcomes(outcome, guidance, length, crashes,
-                           at_bound=at_bound / (length[:, None] * params.num_uavs))
+    return as_outcomes(_first_episodes(env, policy, params, key, num_episodes, mesh,
+                                       policy_params), params)
 
 
 @partial(jax.jit, static_argnames=("env", "policy", "num_steps"))
