@@ -55,8 +55,8 @@ RUN_DIRS = {CACHE_VARIABLE: "uavdef-jax-test-compiles-",
 # last module a worker takes is a short one; the others follow in collection order.
 SLOW_MODULES = ("test_benchmarks_smoke.py", "test_sharding.py", "test_sweep.py",
                 "test_train_cli.py", "test_training.py", "test_faults.py", "test_agents.py",
-                "test_evaluate.py", "test_export.py", "test_notebook.py", "test_figures.py",
-                "test_neighbour_critic.py", "test_draws.py", "test_reference.py",
+                "test_planner.py", "test_evaluate.py", "test_export.py", "test_notebook.py",
+                "test_figures.py", "test_neighbour_critic.py", "test_draws.py", "test_reference.py",
                 "test_env_api.py", "test_replay.py", "test_adapter_jaxmarl.py", "test_fuzz.py",
                 "test_sweep_eval.py", "test_params.py", "test_physics.py")
 

@@ -30,6 +30,7 @@ from uavdef_jax.devices import DeviceError, start_devices
 from uavdef_jax.evaluation.policies import UncheckedPolicyWarning
 from uavdef_jax.evaluation.report import format_summary, positive_int
 from uavdef_jax.evaluation.run import EVAL_ROOT, LEARNED, evaluate_run, format_comparison
+from uavdef_jax.planner import PLANNER, format_compute
 from uavdef_jax.rundir import RunDirError
 from uavdef_jax.training.checkpoint import CheckpointError
 
@@ -53,9 +54,11 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                              f"(default: the run dir; for a policy dir {EVAL_ROOT}/<its "
                              f"name>); not a policy dir, nor inside a run's checkpoints/ or "
                              f"best_policy/")
-    parser.add_argument("--baselines", nargs="*", choices=sorted(POLICIES), default=None,
-                        metavar="NAME", help=f"baselines to compare with, of {sorted(POLICIES)} "
-                        f"(default: all; none if the flag has no names)")
+    parser.add_argument("--baselines", nargs="*", choices=sorted(POLICIES) + [PLANNER],
+                        default=None, metavar="NAME",
+                        help=f"baselines to compare with, of {sorted(POLICIES)} (default: all; "
+                        f"none if the flag has no names), and {PLANNER!r}: the PRIVILEGED "
+                        f"planner (reads the true state; a ceiling estimate), only if named")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--no-figures", action="store_true", help="write eval.json only")
     parser.add_argument("--devices", type=positive_int, default=1, metavar="N",
@@ -81,6 +84,8 @@ def main(argv: list[str] | None = None) -> int:
           f"evaluated with {result['num_uavs']} UAVs, seed {result['seed']}")
     print(format_summary(LEARNED, result[LEARNED]))
     print(format_comparison(result))
+    if PLANNER in result["baselines"]:
+        print(format_compute(result["baselines"][PLANNER]))
     for note in result["notes"]:
         print(f"note: {note}", file=sys.stderr)
     print("wrote " + ", ".join(result["files"]))

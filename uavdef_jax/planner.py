@@ -44,7 +44,9 @@ from uavdef_jax.evaluation.rollouts import (
     as_outcomes,
     play_first_episodes_with_carry,
 )
+from uavdef_jax.evaluation.stats import summarize_outcomes
 
+PLANNER = "planner"  # its name among the policies of the commands
 PRIVILEGED = True  # the planner reads the true state: label every result with it
 # Weight of the tie-breaker, per field unit of a UAV's closest approach to the enemy: it
 # orders parts of (nearly) equal kill chance, as when no candidate gets a shot, pulling
@@ -61,11 +63,14 @@ class PlannerConfig:
         starts: the current mean and the heuristic alone).
     num_iterations: CEM iterations per decision (refits of the mean and std to the elites).
     num_elites: candidates the refit uses, 1..num_samples.
-    horizon: cycles a plan covers; a multiple of block_cycles.
+    horizon: cycles a plan covers (the heuristic alone flies after it); a multiple of
+        block_cycles. 80 cycles cover nearly every episode of the default field.
     block_cycles: cycles each block of offsets is held.
     replan_every: cycles between two decisions; a multiple of block_cycles, <= horizon.
     num_futures: 0 scores a plan by its exact success probability; > 0 by the mean
         success over that many sampled futures of kill draws (common to all candidates).
+    per_uav: choose each UAV's part of the plan by its own kill chance (`decide`); False
+        ranks whole plans by the swarm's success.
     init_std: the std of the offsets at each decision, as a fraction of the action bounds.
     max_offset: offsets are clipped to +-this fraction of the bounds (2 lets an offset
         reverse any action of the heuristic; the sum is clipped to the bounds).
@@ -74,11 +79,12 @@ class PlannerConfig:
     num_samples: int = 64
     num_iterations: int = 3
     num_elites: int = 8
-    horizon: int = 40
-    block_cycles: int = 5
-    replan_every: int = 5
+    horizon: int = 80
+    block_cycles: int = 10
+    replan_every: int = 10
     num_futures: int = 0
-    init_std: float = 0.5
+    per_uav: bool = True
+    init_std: float = 1.0
     max_offset: float = 2.0
 
     def __post_init__(self) -> None:
@@ -88,6 +94,8 @@ class PlannerConfig:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < low:
                 raise ValueError(f"PlannerConfig.{name}={value!r} must be an integer >= {low}")
+        if not isinstance(self.per_uav, bool):
+            raise ValueError(f"PlannerConfig.per_uav={self.per_uav!r} must be a bool")
         for name in ("init_std", "max_offset"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, float)) or not (
@@ -112,6 +120,9 @@ class PlannerConfig:
     def candidates_per_decision(self) -> int:
         """Candidate rollouts simulated per decision (each to the end of its episode)."""
         return self.num_samples * self.num_iterations
+
+
+DEFAULT_CONFIG = PlannerConfig()
 
 
 class PlannerStats(NamedTuple):
@@ -217,10 +228,18 @@ def plan_value(state: EnvState, done: jax.Array, plan: jax.Array, future_key: ja
     return end.scores, end.cycle
 
 
-def uav_quality(scores: UavScores, config: PlannerConfig) -> jax.Array:
-    """How good each UAV's part is, [..., N], higher is better: minus its log miss
-    probability (exact) or its hit rate over the sampled futures, minus `TIE_BREAK`
-    times its closest approach to the enemy; -inf if it crashed."""
+def part_quality(scores: UavScores, config: PlannerConfig) -> jax.Array:
+    """How good each UAV's part of each plan is, [..., N], higher is better.
+
+    With `per_uav`: minus the UAV's log miss probability (exact) or its hit rate over
+    the sampled futures, minus `TIE_BREAK` times its closest approach to the enemy,
+    -inf if it crashed. Without: the swarm's success minus `TIE_BREAK` times its
+    closest approach, -inf if a UAV crashed, the same for every UAV of the plan.
+    """
+    if not config.per_uav:
+        swarm = swarm_success(scores, config) - TIE_BREAK * jnp.min(scores.closest, axis=-1)
+        swarm = jnp.where(jnp.any(scores.crashed, axis=-1), -jnp.inf, swarm)
+        return jnp.broadcast_to(swarm[..., None], scores.closest.shape)
     kill = jnp.mean(scores.hits, axis=-1) if config.num_futures else -scores.log_miss
     return jnp.where(scores.crashed, -jnp.inf, kill - TIE_BREAK * scores.closest)
 
@@ -240,9 +259,12 @@ def decide(key: jax.Array, state: EnvState, done: jax.Array, warm: jax.Array,
     The UAVs do not interact in the model (their motion is their own, the enemy's path
     ignores them) and a rollout without kills ends when the enemy reaches the target,
     whoever flies where, unless a UAV crashes. So the swarm's miss probability is the
-    product of its UAVs' and each UAV's part can be chosen alone: the elites, the
-    refit and the best plan are per UAV, from the same joint rollouts, and the plan
-    returned joins each UAV's best part (an exact joint score for a crash-free plan).
+    product of its UAVs' and each UAV's part can be chosen alone. With `per_uav` the
+    elites, the refit and the best plan are per UAV, from the same joint rollouts, and
+    the plan returned joins each UAV's best part (its joint score is exact for a
+    crash-free plan): S candidates then search as S^N joint ones would. Without, whole
+    plans are ranked by the swarm's success. Either way the best plan is at least as
+    good as the warm starts (the previous plan shifted, and the heuristic alone).
 
     Args:
         key: the planner's own key for this decision (candidates, sampled futures).
@@ -267,25 +289,26 @@ def decide(key: jax.Array, state: EnvState, done: jax.Array, warm: jax.Array,
         candidates = jnp.clip(mean + std * noise, -limit, limit)
         candidates = candidates.at[0].set(mean).at[1].set(0.0)  # warm starts
         scores, lengths = score_all(state, done, candidates, future_key, params, config)
-        quality = uav_quality(scores, config)  # [S, N]
+        quality = part_quality(scores, config)  # [S, N]
         elites = per_uav(candidates, jax.lax.top_k(quality.T, config.num_elites)[1].T)
-        top = jnp.argmax(quality, axis=0)  # [N]
-        uavs = jnp.arange(params.num_uavs)
-        found = jax.tree.map(lambda a: a[top, uavs], scores)
-        better = uav_quality(found, config) > uav_quality(best[1], config)  # [N]
-        best = (jnp.where(better[:, None], per_uav(candidates, top[None])[0], best[0]),
+        top = jnp.argmax(quality, axis=0)  # [N], each UAV's best candidate
+        best_plan, best_scores, best_quality = best
+        better = quality[top, uavs] > best_quality  # [N]
+        best = (jnp.where(better[:, None], per_uav(candidates, top[None])[0], best_plan),
                 jax.tree.map(lambda new, old: jnp.where(
-                    better.reshape(better.shape + (1,) * (new.ndim - 1)), new, old),
-                    found, best[1]))
+                    better.reshape((n,) + (1,) * (old.ndim - 1)), new[top, uavs], old),
+                    scores, best_scores),
+                jnp.maximum(quality[top, uavs], best_quality))
         return (jnp.mean(elites, axis=0), jnp.std(elites, axis=0), best,
                 steps + jnp.sum(lengths)), None
 
     n = params.num_uavs
+    uavs = jnp.arange(n)
     worst = UavScores(jnp.zeros(n), jnp.zeros((n, config.num_futures), bool),
                       jnp.full(n, jnp.inf), jnp.ones(n, bool))
     std = jnp.broadcast_to(config.init_std * bound, shape[1:])
-    init = (warm, std, (warm, worst), jnp.int32(0))
-    _, _, (plan, scores), steps = jax.lax.scan(
+    init = (warm, std, (warm, worst, jnp.full(n, -jnp.inf)), jnp.int32(0))
+    _, _, (plan, scores, _), steps = jax.lax.scan(
         iteration, init, jax.random.split(sample_key, config.num_iterations))[0]
     return plan, swarm_success(scores, config), steps
 
@@ -298,9 +321,15 @@ def shift_plan(plan: jax.Array, config: PlannerConfig) -> jax.Array:
     return jnp.concatenate([plan[..., blocks:, :, :], tail], axis=-3)
 
 
-@partial(jax.jit, static_argnames=("env", "num_episodes", "config"))
-def _planner_episodes(env: UAVDefenseEnv, params: EnvParams, key: jax.Array,
-                      num_episodes: int, config: PlannerConfig):
+def planner_actor(params: EnvParams, num_episodes: int, config: PlannerConfig = DEFAULT_CONFIG):
+    """The PRIVILEGED planner as an actor of `play_first_episodes_with_carry`: `(act, carry)`.
+
+    `act(key, obs, state, done, carry)` reads the TRUE `state` of the `num_episodes`
+    episodes (never `obs`) and, every `replan_every` cycles (all episodes are in step),
+    replans each with `decide` from its own split of `key`. Its carry is (plans
+    [E, num_blocks, N, 2], the cycle [], decisions [E] and env steps simulated [E] of
+    the episodes still running).
+    """
     batched_decide = jax.vmap(decide, (0, 0, 0, 0, None, None))
 
     def act(act_key, obs, state, done, carry):
@@ -320,12 +349,18 @@ def _planner_episodes(env: UAVDefenseEnv, params: EnvParams, key: jax.Array,
 
     zeros = jnp.zeros(num_episodes, jnp.int32)
     plan = jnp.zeros((num_episodes, config.num_blocks, params.num_uavs, 2))
-    carry = (plan, jnp.int32(0), zeros, zeros)
+    return act, (plan, jnp.int32(0), zeros, zeros)
+
+
+@partial(jax.jit, static_argnames=("env", "num_episodes", "config"))
+def _planner_episodes(env: UAVDefenseEnv, params: EnvParams, key: jax.Array,
+                      num_episodes: int, config: PlannerConfig):
+    act, carry = planner_actor(params, num_episodes, config)
     return play_first_episodes_with_carry(env, act, params, key, num_episodes, carry)
 
 
 def run_planner(env: UAVDefenseEnv, params: EnvParams, key: jax.Array, num_episodes: int,
-                config: PlannerConfig = PlannerConfig()) -> tuple[EpisodeOutcomes, PlannerStats]:
+                config: PlannerConfig = DEFAULT_CONFIG) -> tuple[EpisodeOutcomes, PlannerStats]:
     """Play `num_episodes` episodes with the PRIVILEGED planner, all in one compiled loop.
 
     The episodes and the env's draws are those that `run_episodes` plays with the same
@@ -348,3 +383,25 @@ def run_planner(env: UAVDefenseEnv, params: EnvParams, key: jax.Array, num_episo
                          env_steps=int(np.sum(np.asarray(steps, np.int64))),
                          seconds=seconds, compile_seconds=compiled_at - start)
     return as_outcomes(raw, params), stats
+
+
+def planner_summary(env: UAVDefenseEnv, params: EnvParams, key: jax.Array, num_episodes: int,
+                    config: PlannerConfig = DEFAULT_CONFIG) -> dict:
+    """`summarize_outcomes` of `run_planner`, labelled `"privileged": true`, with the
+    planner's config and compute (`PlannerStats.as_dict` and the candidates per decision)."""
+    outcomes, stats = run_planner(env, params, key, num_episodes, config)
+    summary = summarize_outcomes(outcomes)
+    summary.update(privileged=PRIVILEGED, planner=dataclasses.asdict(config),
+                   compute={**stats.as_dict(),
+                            "candidates_per_decision": config.candidates_per_decision()})
+    return summary
+
+
+def format_compute(summary: dict) -> str:
+    """One line on a `planner_summary`'s compute per decision."""
+    compute = summary["compute"]
+    return (f"planner (PRIVILEGED: reads the true state; a ceiling estimate, never a learner's "
+            f"input): {compute['decisions']} decisions, {compute['candidates_per_decision']} "
+            f"candidate rollouts and {compute['env_steps_per_decision']:.0f} env steps per "
+            f"decision, {1e3 * compute['seconds_per_decision']:.2f} ms per decision (batched "
+            f"over the episodes), compile {compute['compile_seconds']:.1f} s")

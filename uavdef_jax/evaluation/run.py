@@ -26,6 +26,7 @@ from uavdef_jax.evaluation.policies import LoadedPolicy, load_evaluated_policy
 from uavdef_jax.evaluation.report import write_json
 from uavdef_jax.evaluation.rollouts import ParametricPolicy, record_episode, run_episodes
 from uavdef_jax.evaluation.stats import summarize_outcomes
+from uavdef_jax.planner import DEFAULT_CONFIG, PLANNER, PlannerConfig, planner_summary
 from uavdef_jax.rundir import (
     EVAL_FILE,
     FIGURES_DIR,
@@ -95,7 +96,9 @@ def evaluate_run(run_dir: str | Path | None, num_uavs: int | None = None,
         checkpoint: a checkpoint dir of the run or ``"best"`` (default: the run's
             latest); without `run_dir`, a policy dir written by `uavdef_jax.export`.
         figures: also write the trajectory, training-curve and parameter figures.
-        baselines: names from `POLICIES` to compare with (default: all of them).
+        baselines: names from `POLICIES` to compare with (default: all of them), and
+            `PLANNER` for the PRIVILEGED planner (`uavdef_jax.planner`, default config;
+            its summary says `"privileged": true`), which only runs when named.
         out_dir: the dir to write eval.json, eval_<num_uavs>uav.json and figures/ into
             (default: `output_dir`: the run dir, or `EVAL_ROOT/<policy dir name>`); never
             a file, inside a policy dir, or inside a run's checkpoints/ or best_policy/.
@@ -117,7 +120,7 @@ def evaluate_run(run_dir: str | Path | None, num_uavs: int | None = None,
     """
     check_seed(seed)
     baseline_policies = {name: get_policy(name) for name in
-                         (POLICIES if baselines is None else baselines)}
+                         (POLICIES if baselines is None else baselines) if name != PLANNER}
     if episodes is not None and episodes < 1:
         raise ValueError(f"episodes={episodes} must be >= 1")
     loaded = load_evaluated_policy(run_dir, checkpoint)
@@ -142,6 +145,8 @@ def evaluate_run(run_dir: str | Path | None, num_uavs: int | None = None,
             name: summarize_outcomes(run_episodes(env, baseline, params, key_eval, episodes,
                                                   num_devices))
             for name, baseline in baseline_policies.items()}
+    if baselines is not None and PLANNER in baselines:
+        baseline_summaries[PLANNER] = planner_summary(env, params, key_eval, episodes)
     result = {
         "run_dir": None if run_dir is None else str(run_dir),
         "policy_dir": str(loaded.source) if run_dir is None else None,
@@ -216,6 +221,18 @@ def evaluate_baseline(name: str, params: EnvParams, episodes: int, seed: int = 0
     return summary
 
 
+def evaluate_planner(params: EnvParams, episodes: int, seed: int = 0,
+                     config: PlannerConfig = DEFAULT_CONFIG) -> dict[str, Any]:
+    """`planner_summary` (PRIVILEGED) on `episodes` episodes of evaluation seed `seed`:
+    the episodes `evaluate_baseline` and `evaluate_run` play with the same seed."""
+    start = time.perf_counter()
+    summary = planner_summary(UAVDefenseEnv(), params, evaluation_keys(seed)[0], episodes,
+                              config)
+    summary.update(policy=PLANNER, num_uavs=params.num_uavs, seed=seed,
+                   seconds_including_compile=time.perf_counter() - start)
+    return summary
+
+
 def plot_baseline_episode(name: str, params: EnvParams, path: str | Path, seed: int = 0) -> Path:
     """Draw to `path` the recorded episode of evaluation seed `seed` played by baseline `name`."""
     return plot_episode(get_policy(name), params, evaluation_keys(seed)[1], path,
@@ -230,10 +247,13 @@ def format_comparison(result: dict[str, Any]) -> str:
     if not result["baselines"]:
         return f"{head}; no baselines"
     ranked = sorted(result["baselines"].items(), key=lambda item: -item[1]["success_rate"])
-    scores = ", ".join(f"{name} {s['success_rate']:.1%}" for name, s in ranked)
+    def label(name: str) -> str:
+        return f"{name} (privileged)" if result["baselines"][name].get("privileged") else name
+
+    scores = ", ".join(f"{label(name)} {s['success_rate']:.1%}" for name, s in ranked)
     groups: dict[str, list[str]] = {}
     for name, _ in ranked:
-        groups.setdefault(result["comparison"][name], []).append(name)
+        groups.setdefault(result["comparison"][name], []).append(label(name))
     verdicts = "; ".join(VERDICTS[verdict].format(names=" and ".join(names))
                          for verdict, names in groups.items())
     return (f"{head} vs {scores}\n"
