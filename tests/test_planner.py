@@ -22,8 +22,8 @@ from uavdef_jax.planner import (
     decide,
     plan_value,
     planner_actor,
-    privileged_intercept,
     run_planner,
+    run_privileged_heuristic,
     swarm_success,
 )
 
@@ -50,6 +50,12 @@ def planner_wins(params, config: PlannerConfig) -> np.ndarray:
     return outcomes.outcome == ENEMY_DESTROYED
 
 
+def paired_tolerance(a: np.ndarray, b: np.ndarray) -> float:
+    """Z standard deviations of the difference of wins of two policies on the same
+    episodes (McNemar: only the episodes one wins and the other loses vary)."""
+    return Z * math.sqrt(np.sum(a != b))
+
+
 @pytest.fixture(scope="module")
 def small_wins(params):
     return planner_wins(params, SMALL)
@@ -58,26 +64,14 @@ def small_wins(params):
 def test_the_planner_wins_at_least_as_many_episodes_as_the_heuristic_it_starts_from(
         params, small_wins):
     env = uavdef_jax.UAVDefenseEnv()
-
-    @jax.jit
-    def heuristic(key):
-        def act(_, obs, state, done, carry):
-            return jax.vmap(privileged_intercept, (0, None))(state, params), carry
-
-        return play_first_episodes_with_carry(env, act, params, key, EPISODES, ())[0]
-
     key = evaluation_keys(0)[0]
-    privileged = as_outcomes(heuristic(key), params).outcome == ENEMY_DESTROYED
+    privileged = run_privileged_heuristic(env, params, key, EPISODES).outcome == ENEMY_DESTROYED
     observed = rollouts.run_episodes(env, uavdef_jax.baselines.intercept_policy, params, key,
                                      EPISODES).outcome == ENEMY_DESTROYED
-    assert small_wins.sum() >= privileged.sum() + 10, (small_wins.sum(), privileged.sum())
+    # More wins than the privileged heuristic beyond the noise of the paired difference.
+    gain = small_wins.sum() - privileged.sum()
+    assert gain > paired_tolerance(small_wins, privileged), (small_wins.sum(), privileged.sum())
     assert small_wins.sum() >= observed.sum(), (small_wins.sum(), observed.sum())
-
-
-def paired_tolerance(a: np.ndarray, b: np.ndarray) -> float:
-    """Z standard deviations of the difference of wins of two policies on the same
-    episodes (McNemar: only the episodes one wins and the other loses vary)."""
-    return Z * math.sqrt(np.sum(a != b))
 
 
 @pytest.mark.parametrize("more", [

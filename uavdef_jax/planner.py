@@ -385,6 +385,25 @@ def run_planner(env: UAVDefenseEnv, params: EnvParams, key: jax.Array, num_episo
     return as_outcomes(raw, params), stats
 
 
+@partial(jax.jit, static_argnames=("env", "num_episodes"))
+def _heuristic_episodes(env: UAVDefenseEnv, params: EnvParams, key: jax.Array,
+                        num_episodes: int):
+    def act(act_key, obs, state, done, carry):
+        del act_key, obs, done
+        return jax.vmap(privileged_intercept, (0, None))(state, params), carry
+
+    return play_first_episodes_with_carry(env, act, params, key, num_episodes, ())[0]
+
+
+def run_privileged_heuristic(env: UAVDefenseEnv, params: EnvParams, key: jax.Array,
+                             num_episodes: int) -> EpisodeOutcomes:
+    """The planner's warm start and tail alone, `privileged_intercept` (PRIVILEGED), on
+    the episodes `run_planner` and `run_episodes` play with the same `key`."""
+    if num_episodes < 1:
+        raise ValueError(f"num_episodes={num_episodes} must be >= 1")
+    return as_outcomes(_heuristic_episodes(env, params, key, num_episodes), params)
+
+
 def planner_summary(env: UAVDefenseEnv, params: EnvParams, key: jax.Array, num_episodes: int,
                     config: PlannerConfig = DEFAULT_CONFIG) -> dict:
     """`summarize_outcomes` of `run_planner`, labelled `"privileged": true`, with the
