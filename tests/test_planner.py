@@ -61,7 +61,7 @@ def small_wins(params):
     return planner_wins(params, SMALL)
 
 
-def test_the_planner_wins_at_least_as_many_episodes_as_the_heuristic_it_starts_from(
+def test_the_planner_wins_more_episodes_than_the_heuristic_it_starts_from(
         params, small_wins):
     env = uavdef_jax.UAVDefenseEnv()
     key = evaluation_keys(0)[0]

@@ -15,8 +15,10 @@ and a kill draw only ends the episode. So one simulated rollout per candidate gi
 its exact success probability, `1 - prod(1 - p_shot)` over the shots fired before the
 episode ends (`num_futures=0`, the default), with no sampling noise; `num_futures > 0`
 instead scores it on that many sampled futures of kill draws, common to all
-candidates (the planner's own keys, never the episode's). The planner acts on the
-best plan found and keeps it, shifted, as the next warm start.
+candidates (the planner's own keys, never the episode's). The UAVs do not interact,
+so each UAV's part of the plan is chosen by its own kill chance (`decide`). The planner
+acts on the best plan found and keeps it, shifted, as the next warm start.
+docs/planner.md has the knobs, the compute per decision and the measured curve.
 """
 
 from __future__ import annotations
