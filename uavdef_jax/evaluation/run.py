@@ -247,6 +247,7 @@ def format_comparison(result: dict[str, Any]) -> str:
     if not result["baselines"]:
         return f"{head}; no baselines"
     ranked = sorted(result["baselines"].items(), key=lambda item: -item[1]["success_rate"])
+
     def label(name: str) -> str:
         return f"{name} (privileged)" if result["baselines"][name].get("privileged") else name
 
