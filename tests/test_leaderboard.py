@@ -52,23 +52,29 @@ def test_methods_run_once_are_kept_and_the_board_is_written(tmp_path, monkeypatc
                             [*canonical_overrides(), "train.total_env_steps=800"])
     monkeypatch.setattr(leaderboard, "learner_config", lambda scenario: canonical)
     copy_run(shared_run("seeds"), tmp_path / "runs" / SCENARIO)
-    args = _board_args(tmp_path, "--methods", "intercept", "learner", "--seeds", "0", "1")
+    args = _board_args(tmp_path, "--methods", "intercept", "planner", "learner",
+                       "--seeds", "0", "1", "--planner-episodes", "4")
     assert leaderboard.main(args) == 0
     assert f"{SCENARIO}: learner ..." in capsys.readouterr().out
     board = json.loads((tmp_path / "board.json").read_text())
     row = board["scenarios"][SCENARIO]
-    assert set(row) == {"intercept", "learner"}
+    assert set(row) == {"intercept", "planner", "learner"}
+    assert row["planner"]["privileged"] and row["planner"]["summary"]["episodes"] == 4
+    assert row["planner"]["compute"]["env_steps_per_decision"] > 0
     learner = row["learner"]
     assert set(learner["per_seed"]) == {"0", "1"} and learner["summary"]["episodes"] == 32
     assert learner["budget"] == {"total_env_steps": 800, "num_envs": 8}
     assert set(learner["still_improving"]) == {"0", "1"}
     assert row["intercept"]["summary"]["episodes"] == 16
     aggregates = board["summary"]["aggregates"]
-    assert set(aggregates) == {"intercept", "learner"}
+    assert set(aggregates) == {"intercept", "planner", "learner"}
+    assert set(board["summary"]["probability_of_improvement"]) == {
+        "learner > intercept", "learner > planner"}
     iqm = aggregates["learner"]["iqm"]
     assert iqm["low"] <= iqm["point"] <= iqm["high"]
     text = (tmp_path / "board.md").read_text()
-    assert f"| `{SCENARIO}` |" in text and "not run" in text and "privileged" in text
+    assert f"| `{SCENARIO}` |" in text and "not run" in text and "planner (privileged)" in text
+    assert "ms per decision" in text
     assert (tmp_path / "board.png").stat().st_size > 10_000
     # A second call finds everything done; other settings run the method again.
     assert leaderboard.main(args) == 0

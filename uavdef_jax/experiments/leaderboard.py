@@ -41,7 +41,7 @@ from uavdef_jax.config import Config, ConfigError, load_config
 from uavdef_jax.devices import DeviceError
 from uavdef_jax.evaluation.protocol import aggregate, probability_of_improvement_ci
 from uavdef_jax.evaluation.report import positive_int, write_json
-from uavdef_jax.evaluation.run import evaluate_baseline
+from uavdef_jax.evaluation.run import evaluate_baseline, evaluate_planner
 from uavdef_jax.evaluation.stats import GUIDANCE_NAMES
 from uavdef_jax.evaluation.sweep_eval import evaluate_sweep
 from uavdef_jax.files import check_output_file, write_text_atomically
@@ -111,11 +111,9 @@ def _baseline(policy: str) -> Callable[[str, int], dict[str, Any]]:
 
 
 def _planner(scenario: str, episodes: int) -> dict[str, Any]:
-    from uavdef_jax.planner import evaluate_planner
-
     summary = evaluate_planner(SCENARIOS[scenario].make_params(), episodes, EVALUATION_SEED)
     return {"kind": "privileged planner", "privileged": True, "episodes": episodes,
-            "summary": summary}
+            "planner": summary["planner"], "compute": summary["compute"], "summary": summary}
 
 
 def _learner(scenario: str, episodes: int, seeds: Sequence[int], run_root: Path,
@@ -313,7 +311,7 @@ def _aggregate_cell(value: dict[str, float], runs: int) -> str:
 
 def _budget_lines(board: dict[str, Any]) -> list[str]:
     lines = ["", "## Compute and budgets", "",
-             "| scenario | method | seconds | learner budget | still improving at the end |",
+             "| scenario | method | seconds | budget | still improving at the end |",
              "|---|---|---|---|---|"]
     total = 0.0
     for name in SCENARIOS:
@@ -321,6 +319,10 @@ def _budget_lines(board: dict[str, Any]) -> list[str]:
             seconds = method_seconds(result)
             total += seconds
             budget = improving = "-"
+            if method == PLANNER:
+                compute = result["compute"]
+                budget = (f"{compute['env_steps_per_decision']:,.0f} env steps and "
+                          f"{1e3 * compute['seconds_per_decision']:.1f} ms per decision")
             if method == LEARNER:
                 b = result["budget"]
                 budget = f"{b['total_env_steps']:,} env steps, {b['num_envs']} env slots"
