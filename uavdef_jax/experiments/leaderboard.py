@@ -19,7 +19,9 @@ For each scenario of `uavdef_jax.scenarios.SCENARIOS` (or those named), in ladde
 
 Every result is kept in the JSON as soon as it exists, with the settings that made it; a
 later call skips what is done (training resumes where it stopped), so the command can be
-interrupted and called again. It writes the Markdown leaderboard, the JSON and a figure.
+interrupted and called again. A learner whose budget changed trains again: move its old
+`<run-root>/<scenario>/` away first (training refuses a run dir of another config).
+It writes the Markdown leaderboard, the JSON and a figure.
 On bad input it prints one line `uavdef-leaderboard: error: ...` and exits with 2.
 """
 
@@ -60,11 +62,16 @@ EVALUATION_SEED = 0  # every method plays the episodes of this evaluation seed
 # config's own (4.48M env steps at 4096 env slots) unless a scenario says otherwise.
 # - paper-5uav-v1: half of it; the default learner passes 99% greedy success within its
 #   first fifth on this task (README, "Results").
+# - hard-2uav-v1 and lone-1uav-v1: 2x and 4x, so that their agent steps (2 and 1 UAVs)
+#   come near the default's at 3-5 UAVs; at 4.48M env steps all three seeds of
+#   lone-1uav-v1 were still improving (13-32% greedy success, docs/tuning.md).
 # - sparse-kill-30uav-v1: 30 UAVs make every env step 6x the agent steps of 5: 1024 env
 #   slots and 1.6M env steps hold its agent steps to 2.2x the default's.
 DEFAULT_BUDGET = (4_480_000, 4096)
 LEARNER_BUDGETS: dict[str, tuple[int, int]] = {
     "paper-5uav-v1": (2_240_000, 4096),
+    "hard-2uav-v1": (8_960_000, 4096),
+    "lone-1uav-v1": (17_920_000, 4096),
     "sparse-kill-30uav-v1": (1_638_400, 1024),
 }
 # A learner counts as still improving when the best greedy success of its last quarter
