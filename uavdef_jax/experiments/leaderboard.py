@@ -202,21 +202,24 @@ def scores_matrix(board: dict[str, Any], method: str, scenarios: Sequence[str]):
 
 
 def summarize_board(board: dict[str, Any]) -> dict[str, Any]:
-    """Aggregates over the scenarios every method has finished (`evaluation.protocol`)."""
-    scenarios = [s for s in SCENARIOS if s in board["scenarios"]]
-    out: dict[str, Any] = {"aggregates": {}, "probability_of_improvement": {}}
-    matrices = {m: scores_matrix(board, m, scenarios) for m in METHODS}
+    """Aggregates (`evaluation.protocol`) over the scenarios where every method that has
+    any result has one: while the learner trains scenario by scenario, its scenarios."""
+    rows = board["scenarios"]
+    methods = [m for m in METHODS if any(m in row for row in rows.values())]
+    scenarios = [s for s in SCENARIOS if s in rows and all(m in rows[s] for m in methods)]
+    out: dict[str, Any] = {"aggregates": {}, "probability_of_improvement": {},
+                           "scenarios_aggregated": scenarios}
+    matrices = {m: scores_matrix(board, m, scenarios) for m in methods}
     for method, scores in matrices.items():
         if scores is not None:
             out["aggregates"][method] = {"runs": len(scores), **aggregate(scores)}
-    if matrices[LEARNER] is not None:
+    if matrices.get(LEARNER) is not None:
         for other in ("intercept", PLANNER):
-            if matrices[other] is not None:
+            if matrices.get(other) is not None:
                 point, low, high = probability_of_improvement_ci(matrices[LEARNER],
                                                                  matrices[other])
                 out["probability_of_improvement"][f"learner > {other}"] = {
                     "point": point, "low": low, "high": high}
-    out["scenarios_aggregated"] = scenarios
     return out
 
 
@@ -284,8 +287,8 @@ def _guidance_lines(board: dict[str, Any]) -> list[str]:
 def _aggregate_lines(board: dict[str, Any]) -> list[str]:
     summary = board.get("summary", {})
     lines = ["", "## Across scenarios", "",
-             f"Over the scenarios {summary.get('scenarios_aggregated', [])}, for each method "
-             "that has a result on all of them; 95% stratified bootstrap intervals "
+             f"Over the scenarios where every method has a result "
+             f"({summary.get('scenarios_aggregated', [])}); 95% stratified bootstrap intervals "
              "(`uavdef_jax.evaluation.protocol`). A method's runs are the learner's seeds, "
              "or the one evaluation of a deterministic method.", "",
              "| method | mean | IQM | optimality gap |", "|---|---|---|---|"]
