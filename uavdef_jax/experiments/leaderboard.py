@@ -374,7 +374,9 @@ def plot_board(board: dict[str, Any], path: Path) -> None:
     axes.set_ylim(0.0, 1.02)
     axes.grid(axis="y", alpha=0.3)
     axes.legend(fontsize=8, loc="lower left")
-    axes.set_title("uavdef_jax leaderboard: scenarios from easiest to hardest")
+    axes.set_title("uavdef_jax leaderboard: scenarios from the easiest to the hardest for "
+                   "intercept\nbars: 95% Wilson intervals; the learner's: the range of its seeds",
+                   fontsize=10)
     figure.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     figure.savefig(path, dpi=120)
