@@ -1,0 +1,73 @@
+env:
+  num_uavs: 1
+  params:
+    approach_coef: 0.0
+    threat_coef: 2.0
+    crash_reward: -100.0
+  scenario: lone-1uav-v1
+agent:
+  actor_hidden:
+  - 100
+  - 100
+  - 300
+  - 100
+  - 10
+  critic_hidden:
+  - 100
+  - 300
+  - 100
+  - 10
+  actor_output: tanh
+  critic_output: linear
+  observation_features: body_frame
+  optimizer: adam
+  actor_lr: 0.0001
+  critic_lr: 0.001
+  gamma: 0.99
+  target_sliding_factor: 0.2
+  target_update_period: 10
+  noise_sigma_min: 0.05
+  noise_sigma_max: 0.8
+  noise_final_fraction: 1.0
+  noise_correlation: 0.9
+  n_step: 3
+  critic_layer_norm: true
+  critic_bins: 0
+  critic_v_min: -2.0
+  critic_v_max: 2.0
+  reward_scale: 0.01
+  max_grad_norm: 1.0
+  lr_final_fraction: 0.1
+  twin_critics: true
+  policy_delay: 2
+  target_noise_sigma: 0.2
+  target_noise_clip: 0.5
+  actor_preactivation_penalty: 0.001
+  critic_neighbour_actions: false
+  policy_average: 0.999
+replay:
+  kind: uniform
+  capacity: 1048576
+  batch_size: 256
+  alpha: 0.6
+  mu: 1.0
+  b: 0.0
+  beta_start: 0.4
+  beta_end: 1.0
+  priority_eps: 0.001
+  staging: false
+  staging_keep_fraction: 0.5
+train:
+  num_envs: 4096
+  total_env_steps: 17920000
+  steps_per_iteration: 1
+  replay_ratio: 0.8
+  warmup_env_steps: 245760
+  num_chunks: 20
+  checkpoint_every_chunks: 10
+  keep_checkpoints: 2
+  seed: 2
+  eval_episodes: 2048
+  greedy_eval_episodes: 4096
+  greedy_eval_every_chunks: 1
+  num_devices: 1
