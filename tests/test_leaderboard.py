@@ -95,3 +95,30 @@ def test_bad_input_is_refused_before_any_work(tmp_path, capsys, extra, message):
     assert leaderboard.main(_board_args(tmp_path) + extra) == 2
     assert message in capsys.readouterr().err
     assert not (tmp_path / "board.md").exists()
+
+
+def _result(kind: str, rate: float, per_seed: dict[str, float] | None = None) -> dict:
+    summary = {"success_rate": rate, "success_ci95": [rate - 0.01, rate + 0.01]}
+    if per_seed is None:
+        return {"kind": kind, "summary": summary}
+    return {"kind": kind, "summary": summary, "mean_success": rate,
+            "per_seed": {s: {"success_rate": r} for s, r in per_seed.items()},
+            "seed_min": min(per_seed.values()), "seed_max": max(per_seed.values())}
+
+
+def test_aggregates_cover_the_scenarios_every_method_has_finished():
+    board = {"scenarios": {
+        "hard-3uav-v1": {"intercept": _result("heuristic", 0.74),
+                         "learner": _result("learner", 0.875, {"0": 0.87, "1": 0.88})},
+        "lone-1uav-v1": {"intercept": _result("heuristic", 0.26)},
+    }}
+    summary = leaderboard.summarize_board(board)
+    assert summary["scenarios_aggregated"] == ["hard-3uav-v1"]
+    assert summary["aggregates"]["learner"]["runs"] == 2
+    assert summary["aggregates"]["learner"]["mean"]["point"] == pytest.approx(0.875)
+    assert summary["aggregates"]["intercept"]["mean"]["point"] == pytest.approx(0.74)
+    # Both seeds beat intercept on the one scenario: P(learner > intercept) = 1.
+    assert summary["probability_of_improvement"]["learner > intercept"]["point"] == 1.0
+    del board["scenarios"]["hard-3uav-v1"]["learner"]
+    assert leaderboard.summarize_board(board)["scenarios_aggregated"] == [
+        "hard-3uav-v1", "lone-1uav-v1"]

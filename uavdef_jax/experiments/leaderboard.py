@@ -109,12 +109,10 @@ def still_improving(curve: Sequence[tuple[int, float]], episodes: int) -> dict[s
             "standard_error": error}
 
 
-def _baseline(policy: str) -> Callable[[str, int], dict[str, Any]]:
-    def run(scenario: str, episodes: int) -> dict[str, Any]:
-        params = SCENARIOS[scenario].make_params()
-        return {"kind": "heuristic", "episodes": episodes,
-                "summary": evaluate_baseline(policy, params, episodes, EVALUATION_SEED)}
-    return run
+def _heuristic(policy: str, scenario: str, episodes: int) -> dict[str, Any]:
+    params = SCENARIOS[scenario].make_params()
+    return {"kind": "heuristic", "episodes": episodes,
+            "summary": evaluate_baseline(policy, params, episodes, EVALUATION_SEED)}
 
 
 def _planner(scenario: str, episodes: int) -> dict[str, Any]:
@@ -176,7 +174,7 @@ def run_method(method: str, scenario: str, args: argparse.Namespace) -> dict[str
     """One method's result on one scenario (timed)."""
     start = time.perf_counter()
     if method in HEURISTICS:
-        result = _baseline(method)(scenario, args.episodes)
+        result = _heuristic(method, scenario, args.episodes)
     elif method == PLANNER:
         result = _planner(scenario, args.planner_episodes)
     else:
