@@ -44,6 +44,7 @@ from jax.sharding import PartitionSpec as P
 
 import uavdef_jax
 from uavdef_jax.checks import check_seed
+from uavdef_jax.devices import cpu_model
 from uavdef_jax.reference import NumpyReferenceEnv, sample_reset_draws, sample_step_draws
 
 # Swarm sizes up to 64 are benchmarks.scaling's (at 1024 envs); this one goes up to 65,536 envs.
@@ -381,13 +382,7 @@ def describe(row: Row) -> str:
 
 def machine_info() -> dict[str, Any]:
     """CPU, core count, Python/JAX versions, JAX backend, devices and their kind, UTC date."""
-    cpu = platform.processor() or platform.machine()
-    cpuinfo = Path("/proc/cpuinfo")
-    if cpuinfo.exists():
-        models = [line.split(":", 1)[1].strip() for line in cpuinfo.read_text().splitlines()
-                  if line.startswith("model name")]
-        cpu = models[0] if models else cpu
-    return {"cpu": cpu, "cores": os.cpu_count(), "platform": platform.platform(),
+    return {"cpu": cpu_model(), "cores": os.cpu_count(), "platform": platform.platform(),
             "python": platform.python_version(), "numpy": np.__version__,
             "jax": jax.__version__, "backend": jax.default_backend(),
             "devices": [str(device) for device in jax.devices()],

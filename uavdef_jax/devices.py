@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import contextlib
 import os
+import platform
+from pathlib import Path
 
 import jax
 import numpy as np
@@ -26,6 +28,16 @@ CPU_DEVICES_VARIABLE = "JAX_NUM_CPU_DEVICES"  # JAX's own: XLA CPU devices of a 
 
 class DeviceError(RuntimeError):
     """The devices or processes a run asks for are not there."""
+
+
+def cpu_model() -> str:
+    """The CPU's model name (/proc/cpuinfo's first `model name` on Linux, else what
+    `platform` knows), for the machine line of a measurement."""
+    with contextlib.suppress(OSError):
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.partition(":")[2].strip()
+    return platform.processor() or platform.machine()
 
 
 def start_devices(distributed: bool = False) -> None:

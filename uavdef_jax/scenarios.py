@@ -77,7 +77,7 @@ _LADDER = (
               detection_noise_ratio=0.1),
     _scenario("close-spawn-3uav-v1", 3,
               "3 UAVs, and the enemy spawns about 50 units from the target, not about 85 "
-              "((50, 50)..(60, 60)): it arrives in about 5 s, not 8",
+              "((50, 50)..(60, 60)): a random swarm's episodes last 3.9 s, not 6.6",
               enemy_spawn_low=(50.0, 50.0), enemy_spawn_high=(60.0, 60.0)),
     _scenario("sparse-kill-30uav-v1", 30,
               "30 UAVs, each hearing 1 neighbour, with shots that kill at most 1 time "

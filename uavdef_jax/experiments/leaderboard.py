@@ -28,9 +28,9 @@ On bad input it prints one line `uavdef-leaderboard: error: ...` and exits with 
 from __future__ import annotations
 
 import argparse
-import contextlib
-import csv
+import json
 import math
+import os
 import sys
 import time
 from collections.abc import Callable, Sequence
@@ -40,16 +40,17 @@ from typing import Any
 from uavdef_jax import cli
 from uavdef_jax.checks import check_seeds
 from uavdef_jax.config import Config, ConfigError, load_config
-from uavdef_jax.devices import DeviceError
+from uavdef_jax.devices import DeviceError, cpu_model
 from uavdef_jax.evaluation.protocol import aggregate, probability_of_improvement_ci
 from uavdef_jax.evaluation.report import positive_int, write_json
 from uavdef_jax.evaluation.run import evaluate_baseline, evaluate_planner
 from uavdef_jax.evaluation.stats import GUIDANCE_NAMES
 from uavdef_jax.evaluation.sweep_eval import evaluate_sweep
 from uavdef_jax.files import check_output_file, write_text_atomically
-from uavdef_jax.rundir import RunDirError, seed_dirs
+from uavdef_jax.rundir import METRICS_FILE, RunDirError, seed_dirs
 from uavdef_jax.scenarios import SCENARIOS
 from uavdef_jax.training.checkpoint import BEST, CheckpointError
+from uavdef_jax.training.metrics import MetricsLog
 
 COMMAND = "uavdef_jax.experiments.leaderboard"
 HEURISTICS = ("random", "pursuit", "intercept")
@@ -88,11 +89,10 @@ def learner_config(scenario: str, base: Path = DEFAULT_CONFIG) -> Config:
                               f"train.num_envs={num_envs}"])
 
 
-def greedy_curve(metrics_csv: Path) -> list[tuple[int, float]]:
-    """(env steps, greedy success) of every chunk of a metrics.csv that has one."""
-    with open(metrics_csv, newline="") as handle:
-        return [(int(row["env_steps"]), float(row["greedy_success_rate"]))
-                for row in csv.DictReader(handle) if row.get("greedy_success_rate")]
+def greedy_curve(rows: Sequence[dict[str, str]]) -> list[tuple[int, float]]:
+    """(env steps, greedy success) of every metrics.csv row that has one."""
+    return [(int(row["env_steps"]), float(row["greedy_success_rate"]))
+            for row in rows if row.get("greedy_success_rate")]
 
 
 def still_improving(curve: Sequence[tuple[int, float]], episodes: int) -> dict[str, Any]:
@@ -134,13 +134,16 @@ def _learner(scenario: str, episodes: int, seeds: Sequence[int], run_root: Path,
     result = evaluate_sweep(run_dir, None, episodes, seed=EVALUATION_SEED, checkpoint=BEST,
                             baselines=[], scenario=scenario)
     evaluated = result["sizes"][str(SCENARIOS[scenario].num_uavs)]
-    curves = {str(s): greedy_curve(path / "metrics.csv") for s, path in seed_dirs(run_dir).items()}
-    wall = {s: curve_wall_time(path / "metrics.csv") for s, path in seed_dirs(run_dir).items()}
+    rows = {str(s): MetricsLog(path / METRICS_FILE).rows()
+            for s, path in seed_dirs(run_dir).items()}
+    curves = {s: greedy_curve(seed_rows) for s, seed_rows in rows.items()}
     return {
         "kind": "learner", "episodes": episodes, "seeds": list(seeds),
         "run_dir": str(run_dir),
         "train_seconds_this_call": train_seconds,
-        "train_wall_seconds": max(wall.values()),
+        # the last row's wall clock counts every call that trained the run
+        "train_wall_seconds": max(float(r[-1]["wall_time_s"]) if r else 0.0
+                                  for r in rows.values()),
         "still_improving": {s: still_improving(c, config.train.greedy_eval_episodes)
                             for s, c in curves.items()},
         "greedy_curves": curves,
@@ -149,13 +152,6 @@ def _learner(scenario: str, episodes: int, seeds: Sequence[int], run_root: Path,
         "mean_success": evaluated["mean_success"],
         "seed_min": evaluated["seed_min"], "seed_max": evaluated["seed_max"],
     }
-
-
-def curve_wall_time(metrics_csv: Path) -> float:
-    """The wall time of a run's last metrics.csv row, in seconds (0 without rows)."""
-    with open(metrics_csv, newline="") as handle:
-        rows = list(csv.DictReader(handle))
-    return float(rows[-1]["wall_time_s"]) if rows else 0.0
 
 
 def settings_of(method: str, scenario: str, args: argparse.Namespace) -> dict[str, Any]:
@@ -410,8 +406,6 @@ def _check(args: argparse.Namespace) -> None:
 
 def load_board(path: Path, args: argparse.Namespace) -> dict[str, Any]:
     """The leaderboard JSON written by an earlier call, or an empty one."""
-    import json
-
     board = json.loads(path.read_text()) if path.exists() else {"scenarios": {}}
     board.update(episodes=args.episodes, planner_episodes=args.planner_episodes,
                  evaluation_seed=EVALUATION_SEED, machine=board.get("machine") or machine())
@@ -419,18 +413,8 @@ def load_board(path: Path, args: argparse.Namespace) -> dict[str, Any]:
 
 
 def machine() -> str:
-    """``<CPU model>, <N> cores`` of this machine (the model from /proc/cpuinfo on Linux)."""
-    import os
-    import platform
-
-    model = platform.processor() or platform.machine()
-    with contextlib.suppress(OSError):
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                model = line.partition(":")[2].strip()
-                break
-    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
-    return f"{model}, {cores} cores"
+    """``<CPU model>, <N> cores`` of this machine."""
+    return f"{cpu_model()}, {os.cpu_count()} cores"
 
 
 def update_board(board: dict[str, Any], args: argparse.Namespace,
