@@ -1,7 +1,8 @@
 # The learner of configs/default.yaml on the scenario hard-3uav-v1 (uavdef_jax/scenarios.py):
 # 3 UAVs (not 5), an attack radius of 2 (not 3) and shots that kill with probability at
 # most 0.6 (not 0.85). docs/scenarios.md gives the baselines' success there (intercept
-# about 74%, pure pursuit about 29% of 10,000 episodes).
+# about 74%, pure pursuit about 29% of 10,000 episodes). It is the leaderboard's learner
+# on that scenario (docs/leaderboard.md): 87.5% over 3 seeds.
 env:
   scenario: hard-3uav-v1
   params:  # the training reward's shaping (configs/default.yaml), on top of the scenario
@@ -54,9 +55,10 @@ train:
   total_env_steps: 4480000
   steps_per_iteration: 1
   replay_ratio: 0.8
-  warmup_env_steps: 6400
+  warmup_env_steps: 245760
   num_chunks: 20
   checkpoint_every_chunks: 10
+  keep_checkpoints: 2  # each holds the replay buffer: 91.5 MB on disk (docs/reliability.md)
   seed: 0
   eval_episodes: 2048
   greedy_eval_episodes: 4096

@@ -21,6 +21,7 @@ def test_the_learner_trains_the_default_config_on_each_scenario_with_its_budget(
     assert hard.agent == default.agent and hard.replay == default.replay
     assert dict(hard.env.params) == dict(default.env.params)
     assert hard.train.total_env_steps == leaderboard.DEFAULT_BUDGET[0]
+    assert load_config(ROOT / "configs/hard.yaml") == hard  # the learner of its scenario
     big = leaderboard.learner_config("sparse-kill-30uav-v1")
     assert (big.train.total_env_steps, big.train.num_envs) == \
         leaderboard.LEARNER_BUDGETS["sparse-kill-30uav-v1"]
