@@ -62,15 +62,17 @@ EVALUATION_SEED = 0  # every method plays the episodes of this evaluation seed
 # The learner's budget per scenario: (train.total_env_steps, train.num_envs); the default
 # config's own (4.48M env steps at 4096 env slots) unless a scenario says otherwise.
 # - paper-5uav-v1 and fast-enemy-5uav-v1: half of it; the default learner passes 99%
-#   greedy success within its first fifth on the paper's task (README, "Results"), and
-#   the faster enemy changes only how soon a UAV must be in its path.
+#   greedy success within its first fifth on the paper's task (README, "Results"); on
+#   fast-enemy-5uav-v1 no seed was still improving at the half budget (docs/tuning.md).
 # - hard-2uav-v1 and lone-1uav-v1: 2x and 4x, so that their agent steps (2 and 1 UAVs)
 #   come near the default's at 3-5 UAVs; at 4.48M env steps all three seeds of
 #   lone-1uav-v1 were still improving (13-32% greedy success, docs/tuning.md).
 # - low-kill-3uav-v1: 2x; at 4.48M env steps one seed of three was still improving (its
 #   greedy success 0.28 at chunk 10 of 20 and 0.53 at chunk 20, docs/tuning.md).
 # - sparse-kill-30uav-v1: 30 UAVs make every env step 6x the agent steps of 5: 1024 env
-#   slots and 1.6M env steps hold its agent steps to 2.2x the default's.
+#   slots and 1.6M env steps hold its agent steps to 2.2x the default's. Its chunks after
+#   the warm-up took 220-265 s (docs/tuning.md): the whole budget, about 4,350 s, leaves
+#   the board over its 4 hours, so this budget is still to be settled.
 DEFAULT_BUDGET = (4_480_000, 4096)
 LEARNER_BUDGETS: dict[str, tuple[int, int]] = {
     "paper-5uav-v1": (2_240_000, 4096),
