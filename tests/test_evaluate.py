@@ -145,7 +145,7 @@ def _narrow_actor(run: Path) -> None:
     (_remove_config, [], "config.yaml missing"),
     (_remove_checkpoints, [], "no complete checkpoint"),
     (_remove_policy_item, [], "missing item(s) ['policy']"),
-    (_narrow_actor, [], "shape"),
+    (_narrow_actor, [], "where this config needs (8,) (at params/Dense_0/bias)"),
     (None, ["--checkpoint", "nowhere"], "'nowhere' does not exist"),
     (_remove_best_policy, ["--checkpoint", "best"], "holds no best policy"),
     (None, ["--num-uavs", "65"], "num_uavs=65"),

@@ -332,8 +332,49 @@ def check_compatible(path: Path, config: Config,
     return meta
 
 
+def _shapes_by_path(tree: Any) -> dict[tuple[str, ...], tuple[int, ...]]:
+    """The shape of every array of `tree` (arrays, `jax.ShapeDtypeStruct`s or orbax's
+    array metadata) by its path of field names, keys and indices, all as strings: the
+    form in which orbax stores a pytree of dataclasses, dicts and tuples."""
+    def name(entry: Any) -> str:
+        for field in ("key", "name", "idx"):
+            if hasattr(entry, field):
+                return str(getattr(entry, field))
+        return str(entry)
+
+    leaves = jax.tree_util.tree_flatten_with_path(tree, is_leaf=lambda x: hasattr(x, "shape"))[0]
+    return {tuple(name(entry) for entry in leaf_path): tuple(leaf.shape)
+            for leaf_path, leaf in leaves}
+
+
+def _stored_shapes(path: Path, item: str) -> dict[tuple[str, ...], tuple[int, ...]] | None:
+    """The shapes of item `item` of checkpoint `path` as its metadata gives them, or None
+    where the metadata cannot be read (then the restore reports the damage)."""
+    try:
+        metadata = ocp.StandardCheckpointHandler().metadata(path.absolute() / item)
+    except Exception:  # orbax raises many kinds; the restore names the damage
+        return None
+    return _shapes_by_path(getattr(metadata, "tree", metadata))
+
+
+def _require_stored_shapes(path: Path, item: str, abstract: Any) -> None:
+    """Raise `CheckpointError` if item `item` of checkpoint `path` holds arrays of other
+    shapes than `abstract`'s, read from its metadata before any array is: orbax's restore
+    into other shapes leaves reads pending on a closed event loop, which can take the
+    process down later."""
+    stored = _stored_shapes(path, item)
+    if stored is None:
+        return
+    for leaf_path, shape in _shapes_by_path(abstract).items():
+        if leaf_path in stored and stored[leaf_path] != shape:
+            raise CheckpointError(f"checkpoint {str(path)!r} holds arrays of shape "
+                                  f"{stored[leaf_path]} where this config needs {shape} "
+                                  f"(at {'/'.join(leaf_path)}): it comes from another config")
+
+
 def _restore(path: Path, item: str, abstract: Any) -> Any:
     _require_items(path, (item,))
+    _require_stored_shapes(path, item, abstract)
     try:
         return ocp.StandardCheckpointer().restore(path.absolute() / item, abstract)
     except Exception as error:  # orbax raises many kinds
