@@ -73,7 +73,15 @@ class EnvConfig:
 
 @dataclasses.dataclass(frozen=True)
 class AgentConfig:
-    """DDPG with one actor and one critic shared by all UAVs (MODEL.md).
+    """The learner: one actor and one critic shared by all UAVs (MODEL.md).
+
+    kind: ``ddpg`` (DDPG with TD3's options, off-policy from a replay buffer; the
+        fields from `actor_output` to `policy_average` below) or ``ppo`` (on-policy,
+        `uavdef_jax.agents.ppo`; the fields from `critic_input` on, and actor_hidden,
+        critic_hidden, actor_output, observation_features, optimizer, actor_lr,
+        critic_lr, gamma, reward_scale, max_grad_norm and lr_final_fraction). A PPO
+        run's rollout is `train.steps_per_iteration` cycles of every env slot, and it
+        ignores the `replay` section.
 
     actor_hidden / critic_hidden: hidden layer widths (ReLU).
     actor_output: how the actor's output u becomes an action within the
@@ -136,8 +144,20 @@ class AgentConfig:
         (1 - d_t) theta after update t, with d_t = min(d, (1 + t) / (10 + t))
         so that the random initial weights are forgotten early (0: the online
         actor itself).
+    critic_input: PPO's critic, ``own`` (IPPO: V of each UAV's own observation) or
+        ``team`` (MAPPO: V of its observation and the mean of an embedding of each
+        team-mate's, `agents.ppo.TeamCritic`, the same for any swarm size).
+    team_embedding: width of a team-mate's embedding in the team critic.
+    gae_lambda: lambda of generalised advantage estimation.
+    clip_range: epsilon of PPO's clipped surrogate (the ratio kept in [1 - eps, 1 + eps]).
+    entropy_coef / value_coef: weights of the entropy bonus and of the value loss.
+    ppo_epochs / ppo_minibatches: passes over each rollout, and the minibatches of a
+        pass (of num_envs * steps_per_iteration / ppo_minibatches team steps each).
+    log_std_init: the initial log std of the policy's Gaussian over the actor's output
+        (units of the action bounds; learned, state-independent).
     """
 
+    kind: Literal["ddpg", "ppo"] = "ddpg"
     actor_hidden: tuple[int, ...] = (100, 100, 300, 100, 10)
     critic_hidden: tuple[int, ...] = (100, 300, 100, 10)
     actor_output: Literal["tanh", "clip"] = "tanh"
@@ -168,6 +188,20 @@ class AgentConfig:
     actor_preactivation_penalty: float = 0.0
     critic_neighbour_actions: bool = False
     policy_average: float = 0.0
+    critic_input: Literal["own", "team"] = "own"
+    team_embedding: int = 64
+    gae_lambda: float = 0.95
+    clip_range: float = 0.2
+    entropy_coef: float = 0.0
+    value_coef: float = 0.5
+    ppo_epochs: int = 4
+    ppo_minibatches: int = 4
+    log_std_init: float = -0.5
+
+
+# The fields `agent.kind` and PPO's own, added after DDPG's (runs saved before them hold none).
+PPO_FIELDS = ("kind", "critic_input", "team_embedding", "gae_lambda", "clip_range",
+              "entropy_coef", "value_coef", "ppo_epochs", "ppo_minibatches", "log_std_init")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -257,8 +291,16 @@ class Config:
         return self.train.total_env_steps // (self.train.num_envs * self.train.steps_per_iteration)
 
     @property
+    def on_policy(self) -> bool:
+        """Whether the learner is PPO (no replay buffer, no warm-up, a fixed number of
+        updates per rollout)."""
+        return self.agent.kind == "ppo"
+
+    @property
     def warmup_iterations(self) -> int:
-        """Iterations that only collect, before the first gradient update."""
+        """Iterations that only collect, before the first gradient update (0 for PPO)."""
+        if self.on_policy:
+            return 0
         per_iteration = self.train.num_envs * self.train.steps_per_iteration
         return -(-self.train.warmup_env_steps // per_iteration)
 
@@ -270,7 +312,10 @@ class Config:
 
     @property
     def updates_per_iteration(self) -> int:
-        """Updates in an iteration that learns: round(updates_per_round), at least 1 (0 if none)."""
+        """Updates in an iteration that learns: round(updates_per_round), at least 1 (0 if
+        none); PPO's ppo_epochs * ppo_minibatches."""
+        if self.on_policy:
+            return self.agent.ppo_epochs * self.agent.ppo_minibatches
         if self.train.replay_ratio == 0:
             return 0
         return max(round(self.updates_per_round), 1)
@@ -278,6 +323,8 @@ class Config:
     @property
     def iterations_per_update(self) -> int:
         """Iterations between two learning iterations: 1, or round(1 / updates_per_round)."""
+        if self.on_policy:
+            return 1
         wanted = self.updates_per_round
         if wanted == 0 or wanted >= 1:
             return 1
@@ -323,13 +370,15 @@ class Config:
 STORAGE_FIELDS = ("train.keep_checkpoints",)
 # Fields added after runs were saved without them, with the default that computes what
 # those runs computed: left out of the comparison at that default, so the runs still resume.
-LATER_FIELDS = {"env.scenario": ""}
+LATER_FIELDS = {"env.scenario": "",
+                **{f"agent.{name}": getattr(AgentConfig(), name) for name in PPO_FIELDS}}
 
 SECTIONS = {"env": EnvConfig, "agent": AgentConfig, "replay": ReplayConfig, "train": TrainConfig}
 
 _POSITIVE = {
     "agent.actor_lr", "agent.critic_lr", "agent.target_update_period", "agent.reward_scale",
-    "agent.policy_delay", "agent.n_step",
+    "agent.policy_delay", "agent.n_step", "agent.team_embedding", "agent.ppo_epochs",
+    "agent.ppo_minibatches",
     "replay.capacity", "replay.batch_size", "replay.mu", "replay.priority_eps",
     "train.num_envs", "train.total_env_steps", "train.steps_per_iteration",
     "train.num_chunks", "train.checkpoint_every_chunks", "train.keep_checkpoints",
@@ -339,13 +388,14 @@ _POSITIVE = {
 }
 _NON_NEGATIVE = {
     "agent.noise_sigma_max", "agent.noise_sigma_min", "agent.critic_bins",
-    "agent.max_grad_norm", "replay.alpha",
+    "agent.max_grad_norm", "replay.alpha", "agent.clip_range", "agent.entropy_coef",
+    "agent.value_coef",
     "agent.target_noise_sigma", "agent.target_noise_clip", "agent.actor_preactivation_penalty",
     "replay.b", "replay.beta_start", "replay.beta_end", "train.replay_ratio",
     "train.warmup_env_steps", "train.greedy_eval_episodes",
 }
 _UNIT_INTERVAL = {"agent.gamma", "agent.target_sliding_factor", "agent.noise_final_fraction",
-                  "agent.lr_final_fraction", "agent.policy_average",
+                  "agent.lr_final_fraction", "agent.policy_average", "agent.gae_lambda",
                   "replay.beta_start", "replay.beta_end"}
 # (2048, 256) the most episodes an evaluation plays, in one batch (the paper's plays 10000)
 MAX_EPISODES = 2**24
@@ -359,6 +409,9 @@ _MAXIMUM = {
     # (1) the train state holds the last n steps of every env slot; an episode is 400 cycles
     "agent.n_step": 1000,
     "agent.critic_bins": 2**12,  # (0; 51 in docs/tuning.md) the critic's output width
+    "agent.team_embedding": 2**16,  # (64) a layer's width, as the hidden widths
+    # (4, 4) PPO's gradient steps per rollout, compared with the int32 update count
+    "agent.ppo_epochs": 2**16, "agent.ppo_minibatches": 2**16,
     # (2**20) about 320 bytes a transition: 2**30 is 340 GB; the sum tree's 2 * 2**30
     # nodes are the most that int32 indices reach
     "replay.capacity": 2**30,
@@ -490,6 +543,8 @@ def _check_consistency(config: Config) -> Config:
             f"train.total_env_steps={config.train.total_env_steps} is invalid: it must be at "
             f"least num_envs * steps_per_iteration = "
             f"{config.train.num_envs * config.train.steps_per_iteration}")
+    if config.on_policy:
+        return _check_on_policy(config, env_params)
     if config.warmup_iterations >= config.num_iterations and config.train.replay_ratio:
         raise ConfigError(
             f"train.warmup_env_steps={config.train.warmup_env_steps} is invalid: it leaves no "
@@ -534,6 +589,31 @@ def _check_consistency(config: Config) -> Config:
             f"adds {warmup_transitions} transitions, fewer than replay.batch_size="
             f"{config.replay.batch_size}")
     _check_divisible_by_devices(config)
+    return config
+
+
+def _check_on_policy(config: Config, env_params: EnvParams) -> Config:
+    """The checks of a PPO config (it has no replay buffer, so none of those apply)."""
+    _check_int32_counts(config)
+    agent, train = config.agent, config.train
+    if agent.observation_features == "body_frame" and env_params.observation_mode != "paper":
+        raise ConfigError(
+            f"agent.observation_features=body_frame is invalid with "
+            f"env.params.observation_mode={env_params.observation_mode}: it reads the "
+            f"'paper' observation; use raw")
+    if agent.critic_neighbour_actions:
+        raise ConfigError("agent.critic_neighbour_actions=true is invalid with agent.kind=ppo: "
+                          "it is DDPG's critic; PPO's centralised critic is "
+                          "agent.critic_input=team")
+    team_steps = train.num_envs * train.steps_per_iteration
+    if team_steps % agent.ppo_minibatches:
+        raise ConfigError(
+            f"agent.ppo_minibatches={agent.ppo_minibatches} is invalid: a rollout's "
+            f"num_envs * steps_per_iteration = {team_steps} team steps do not split into "
+            f"that many equal minibatches")
+    if train.num_devices != 1:
+        raise ConfigError(f"train.num_devices={train.num_devices} is invalid with "
+                          f"agent.kind=ppo: PPO trains on one device (use --devices 1)")
     return config
 
 
@@ -586,6 +666,8 @@ def largest_device_count(configs: Sequence[Config], available: int) -> int:
     """
     if available < 1:
         raise ValueError(f"available={available} devices: need at least 1")
+    if any(config.on_policy for config in configs):
+        return 1  # PPO trains on one device
     return next(count for count in range(available, 0, -1)
                 if all(value % count == 0 for config in configs
                        for value in _device_shares(config).values()))
@@ -593,7 +675,7 @@ def largest_device_count(configs: Sequence[Config], available: int) -> int:
 
 def learning_budget_problems(config: Config) -> list[str]:
     """Why a valid config is unlikely to learn (empty if nothing is wrong), each with its fix."""
-    if config.train.replay_ratio == 0:
+    if config.train.replay_ratio == 0 or config.on_policy:
         return []
     problems = []
     if config.num_updates < MIN_UPDATES:

@@ -173,14 +173,23 @@ def make_optimizer(name: str, learning_rate: float, max_grad_norm: float,
 
 
 def _optimizer(name: str, schedule: optax.Schedule, max_grad_norm: float):
-    """The optimiser `name` after `clip_by_global_norm`; a norm of 0 (which may be
-    traced) clips nothing, so that a sweep can vary it in one program."""
-    base = {"rmsprop": optax.rmsprop, "adam": optax.adam, "sgd": optax.sgd}[name](schedule)
+    """The optimiser `name` after `clip_gradients(max_grad_norm)`."""
+    return optax.chain(clip_gradients(max_grad_norm), base_optimizer(name, schedule))
+
+
+def base_optimizer(name: str, schedule: optax.Schedule) -> optax.GradientTransformation:
+    """RMSProp, Adam or SGD with the learning rate `schedule`."""
+    return {"rmsprop": optax.rmsprop, "adam": optax.adam, "sgd": optax.sgd}[name](schedule)
+
+
+def clip_gradients(max_grad_norm: float) -> optax.GradientTransformation:
+    """`clip_by_global_norm`; a norm of 0 (which may be traced) clips nothing, so that a
+    sweep can vary it in one program."""
     if is_concrete(max_grad_norm):
         max_norm = max_grad_norm if max_grad_norm > 0 else float("inf")
     else:
         max_norm = jnp.where(max_grad_norm > 0, max_grad_norm, jnp.inf)
-    return optax.chain(optax.clip_by_global_norm(max_norm), base)
+    return optax.clip_by_global_norm(max_norm)
 
 
 @struct.dataclass

@@ -70,9 +70,9 @@ EVALUATION_SEED = 0  # every method plays the episodes of this evaluation seed
 # - low-kill-3uav-v1: 2x; at 4.48M env steps one seed of three was still improving (its
 #   greedy success 0.28 at chunk 10 of 20 and 0.53 at chunk 20, docs/tuning.md).
 # - sparse-kill-30uav-v1: 30 UAVs make every env step 6x the agent steps of 5: 1024 env
-#   slots and 1.6M env steps hold its agent steps to 2.2x the default's. Its chunks after
-#   the warm-up took 220-265 s (docs/tuning.md): the whole budget, about 4,350 s, leaves
-#   the board over its 4 hours, so this budget is still to be settled.
+#   slots and 1.23M env steps hold its agent steps to 1.6x the default's and its run to
+#   3292 s, the board to 3.82 hours (a 1.64M-step budget would have taken about 4,350 s,
+#   over the 4 hours). Two of its seeds end still improving, slowly (docs/tuning.md).
 DEFAULT_BUDGET = (4_480_000, 4096)
 LEARNER_BUDGETS: dict[str, tuple[int, int]] = {
     "paper-5uav-v1": (2_240_000, 4096),
@@ -80,7 +80,7 @@ LEARNER_BUDGETS: dict[str, tuple[int, int]] = {
     "hard-2uav-v1": (8_960_000, 4096),
     "low-kill-3uav-v1": (8_960_000, 4096),
     "lone-1uav-v1": (17_920_000, 4096),
-    "sparse-kill-30uav-v1": (1_638_400, 1024),
+    "sparse-kill-30uav-v1": (1_228_800, 1024),
 }
 # A learner counts as still improving when the best greedy success of its last quarter
 # of chunks beats the best before it by more than this many binomial standard errors.

@@ -18,10 +18,13 @@ from uavdef_jax.files import fsync_file, write_text_atomically
 # Columns that measure the machine, not the learning; they differ between equal runs.
 TIMING_COLUMNS = ("wall_time_s", "env_steps_per_s", "updates_per_s")
 NETWORKS = ("actor", "critic", "target_actor", "target_critic")
+# PPO's losses and diagnostics, the means over a chunk's updates (`agents.ppo.LossMetrics`).
+PPO_LOSSES = ("policy_loss", "value_loss", "entropy", "approx_kl", "clip_fraction")
 
 
 def chunk_row(metrics: Any) -> dict[str, float]:
-    """Learning metrics of one chunk from `IterationMetrics` stacked over its iterations."""
+    """Learning metrics of one chunk from `IterationMetrics` (or PPO's
+    `PPOIterationMetrics`) stacked over its iterations."""
     m = jax.tree.map(lambda x: np.asarray(x, np.float64), metrics)
     episodes = m.episodes.sum()
     updates = m.updates.sum()
@@ -49,6 +52,9 @@ def chunk_row(metrics: Any) -> dict[str, float]:
             if code:
                 row[f"{law_name}/{name}"] = (float(outcomes[law, code] / law_episodes)
                                              if law_episodes else float("nan"))
+    if hasattr(m, "policy_loss_sum"):  # PPO's `PPOIterationMetrics`
+        row.update({name: per_update(getattr(m, f"{name}_sum").sum()) for name in PPO_LOSSES})
+        return row
     row.update({
         "critic_loss": per_update(m.critic_loss_sum.sum()),
         "actor_loss": per_update(m.actor_loss_sum.sum()),
@@ -59,14 +65,20 @@ def chunk_row(metrics: Any) -> dict[str, float]:
 
 
 def parameter_stats(agent_state: Any) -> dict[str, float]:
-    """Mean and variance of every layer's kernel and bias, eval and target networks.
+    """Mean and variance of every layer's kernel and bias, eval and target networks (PPO:
+    actor and critic).
 
     The paper's figures 13-18 plot these over training.
     """
-    trees = dict(zip(NETWORKS, (agent_state.actor_params, agent_state.critic_params,
-                                agent_state.target_actor_params,
-                                agent_state.target_critic_params), strict=True))
     row = {}
+    if hasattr(agent_state, "params"):  # PPO's: no target networks, and the policy's std
+        trees = {name: agent_state.params[name] for name in NETWORKS[:2]}
+        for component, log_std in enumerate(np.asarray(agent_state.params["log_std"])):
+            row[f"policy_log_std/{component}"] = float(log_std)
+    else:
+        trees = dict(zip(NETWORKS, (agent_state.actor_params, agent_state.critic_params,
+                                    agent_state.target_actor_params,
+                                    agent_state.target_critic_params), strict=True))
     for network, tree in trees.items():
         for path, leaf in jax.tree_util.tree_flatten_with_path(tree)[0]:
             name = "/".join(str(getattr(p, "key", p)) for p in path if

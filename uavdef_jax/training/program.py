@@ -46,7 +46,6 @@ from uavdef_jax.config import Config
 from uavdef_jax.devices import DATA_AXIS, device_mesh
 from uavdef_jax.env.environment import UAVDefenseEnv
 from uavdef_jax.env.params import EnvParams
-from uavdef_jax.env.reward import OUTCOME_NAMES
 from uavdef_jax.env.state import EnvState
 from uavdef_jax.evaluation.rollouts import play_first_episodes
 from uavdef_jax.replay import (
@@ -57,12 +56,11 @@ from uavdef_jax.replay import (
     make_uniform_replay,
     select_by_priority,
 )
+from uavdef_jax.training.episodes import ended_episode_sums
 from uavdef_jax.training.neighbours import with_neighbour_context
 from uavdef_jax.training.nstep import Step, n_step_transition, one_step_transition, push
+from uavdef_jax.training.ppo_program import PPOTrainer, make_ppo_trainer
 from uavdef_jax.training.sharding import device_layout, device_view, local_view, state_specs
-
-NUM_GUIDANCE_LAWS = 2
-NUM_OUTCOMES = len(OUTCOME_NAMES)
 
 
 class UpdateKeys(NamedTuple):
@@ -263,17 +261,7 @@ class Trainer:
                 transition = jax.vmap(with_neighbour_context, (0, None))(
                     transition, self.agent.num_neighbours)
             episode_return = episode_return + jnp.mean(reward, axis=-1)
-            outcome_one_hot = (
-                (info["guidance"][:, None, None] == jnp.arange(NUM_GUIDANCE_LAWS)[:, None])
-                & (info["outcome"][:, None, None] == jnp.arange(NUM_OUTCOMES))
-                & done[:, None, None]
-            )
-            metrics = (
-                jnp.sum(done, dtype=jnp.int32),
-                jnp.sum(jnp.where(done, episode_return, 0.0)),
-                jnp.sum(jnp.where(done, info["episode_length"], 0), dtype=jnp.int32),
-                jnp.sum(outcome_one_hot, axis=0, dtype=jnp.int32),
-            )
+            metrics = ended_episode_sums(done, episode_return, info)
             episode_return = jnp.where(done, 0.0, episode_return)
             return (env_state, next_obs, episode_return, window, noise), (transition, metrics)
 
@@ -465,8 +453,11 @@ def make_replay(config: Config) -> Replay:
     return make_prioritised_replay(**sizes, alpha=replay.alpha, mu=replay.mu, b=replay.b)
 
 
-def make_trainer(config: Config) -> Trainer:
-    """Bind env, agent and replay of a validated `Config`."""
+def make_trainer(config: Config) -> Trainer | PPOTrainer:
+    """Bind env, agent and replay of a validated `Config`: a `Trainer` (DDPG), or a
+    `PPOTrainer` for ``agent.kind: ppo``, whose functions the runner calls alike."""
+    if config.on_policy:
+        return make_ppo_trainer(config)
     env_params = config.env.make_params()
     action_scale = (env_params.accel_tangential_max, env_params.accel_normal_max)
     return Trainer(

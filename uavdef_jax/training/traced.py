@@ -33,6 +33,8 @@ TRACEABLE_FIELDS = (
     "agent.critic_v_max", "agent.reward_scale", "agent.max_grad_norm",
     "agent.lr_final_fraction", "agent.target_noise_sigma", "agent.target_noise_clip",
     "agent.actor_preactivation_penalty", "agent.policy_average",
+    "agent.gae_lambda", "agent.clip_range", "agent.entropy_coef", "agent.value_coef",
+    "agent.log_std_init",
     "replay.alpha", "replay.mu", "replay.b", "replay.beta_start", "replay.beta_end",
     "replay.priority_eps",
 )
@@ -51,7 +53,7 @@ def static_key(config: Config) -> str:
     raw = computation_dict(config)
     for name in (*TRACEABLE_FIELDS, SEED_FIELD):
         section, key = name.split(".")
-        del raw[section][key]
+        raw[section].pop(key, None)  # computation_dict leaves out LATER_FIELDS at their defaults
     return json.dumps(raw, sort_keys=True)
 
 

@@ -1,0 +1,44 @@
+# IPPO: PPO with one actor and one critic shared by every UAV, each reading its own
+# observation (agent.kind: ppo, agent.critic_input: own), for `python train.py --config
+# configs/ppo.yaml --num-envs 4096` on a 2-core CPU. The env's shaping is the default
+# config's (configs/default.yaml says why). A rollout is 16 cycles of every env slot
+# (train.steps_per_iteration); each is learned from in 4 epochs of 8 minibatches. The
+# replay section does not apply to PPO. docs/tuning.md has the runs behind these values.
+env:
+  num_uavs: 5
+  params:
+    approach_coef: 0.0
+    threat_coef: 2.0
+    crash_reward: -100.0
+agent:
+  kind: ppo
+  critic_input: own
+  actor_hidden: [128, 128]
+  critic_hidden: [256, 256]
+  actor_output: clip
+  observation_features: body_frame
+  optimizer: adam
+  actor_lr: 3.0e-4
+  critic_lr: 3.0e-4
+  lr_final_fraction: 0.1
+  max_grad_norm: 0.5
+  gamma: 0.99
+  gae_lambda: 0.95
+  clip_range: 0.2
+  entropy_coef: 0.0
+  value_coef: 0.5
+  ppo_epochs: 4
+  ppo_minibatches: 8
+  log_std_init: -0.5
+  reward_scale: 0.01
+train:
+  num_envs: 4096
+  total_env_steps: 4480000
+  steps_per_iteration: 16
+  num_chunks: 20
+  checkpoint_every_chunks: 10
+  keep_checkpoints: 2
+  seed: 0
+  eval_episodes: 2048
+  greedy_eval_episodes: 4096
+  greedy_eval_every_chunks: 1
