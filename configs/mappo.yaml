@@ -17,8 +17,8 @@ agent:
   actor_output: clip
   observation_features: body_frame
   optimizer: adam
-  actor_lr: 3.0e-4
-  critic_lr: 3.0e-4
+  actor_lr: 1.0e-3
+  critic_lr: 1.0e-3
   lr_final_fraction: 0.1
   max_grad_norm: 0.5
   gamma: 0.99
@@ -27,7 +27,7 @@ agent:
   entropy_coef: 0.0
   value_coef: 0.5
   ppo_epochs: 4
-  ppo_minibatches: 8
+  ppo_minibatches: 16
   log_std_init: -0.5
   reward_scale: 0.01
 train:

@@ -2,7 +2,7 @@
 # observation (agent.kind: ppo, agent.critic_input: own), for `python train.py --config
 # configs/ppo.yaml --num-envs 4096` on a 2-core CPU. The env's shaping is the default
 # config's (configs/default.yaml says why). A rollout is 16 cycles of every env slot
-# (train.steps_per_iteration); each is learned from in 4 epochs of 8 minibatches. The
+# (train.steps_per_iteration); each is learned from in 4 epochs of 16 minibatches. The
 # replay section does not apply to PPO. docs/tuning.md has the runs behind these values.
 env:
   num_uavs: 5
@@ -18,8 +18,8 @@ agent:
   actor_output: clip
   observation_features: body_frame
   optimizer: adam
-  actor_lr: 3.0e-4
-  critic_lr: 3.0e-4
+  actor_lr: 1.0e-3
+  critic_lr: 1.0e-3
   lr_final_fraction: 0.1
   max_grad_norm: 0.5
   gamma: 0.99
@@ -28,7 +28,7 @@ agent:
   entropy_coef: 0.0
   value_coef: 0.5
   ppo_epochs: 4
-  ppo_minibatches: 8
+  ppo_minibatches: 16
   log_std_init: -0.5
   reward_scale: 0.01
 train:
