@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import re
@@ -30,6 +31,7 @@ from uavdef_jax.agents.ppo import (
 )
 from uavdef_jax.config import AgentConfig, ConfigError, load_config
 from uavdef_jax.training.ppo_program import make_ppo_train, make_ppo_trainer
+from uavdef_jax.training.traced import TRACEABLE_FIELDS, field_value, stacked_values, with_values
 
 ROOT = Path(__file__).resolve().parents[1]
 SCALE = (2.0, 1.0)
@@ -224,3 +226,27 @@ def test_train_py_runs_ppo_resumes_it_exactly_and_evaluate_reads_its_policy(tmp_
     assert evaluate.main(["--run-dir", str(whole), "--episodes", "8", "--no-figures",
                           "--checkpoint", "best"]) == 0
     assert json.loads((whole / "eval.json").read_text())["learned"]["episodes"] == 8
+
+
+def test_ppo_s_traced_fields_vary_inside_one_program(tiny_trainer):
+    config = tiny_trainer.config
+    other = dataclasses.replace(config, agent=dataclasses.replace(
+        config.agent, actor_lr=1e-2, critic_lr=1e-2, gamma=0.9, reward_scale=0.1,
+        max_grad_norm=0.0, lr_final_fraction=0.5, gae_lambda=0.5, clip_range=0.05,
+        entropy_coef=0.1, value_coef=2.0, log_std_init=0.0))
+    names = tuple(name for name in TRACEABLE_FIELDS
+                  if field_value(config, name) != field_value(other, name))
+    assert {name.split(".")[1] for name in names} == {
+        "actor_lr", "critic_lr", "gamma", "reward_scale", "max_grad_norm",
+        "lr_final_fraction", "gae_lambda", "clip_range", "entropy_coef", "value_coef",
+        "log_std_init"}
+
+    def run(values, key):
+        member = make_ppo_trainer(with_values(config, values))
+        return member.run_iterations(member.init(key), 2)
+
+    states, metrics = jax.jit(jax.vmap(run))(stacked_values([config, other], names),
+                                             jax.random.split(jax.random.key(0), 2))
+    np.testing.assert_allclose(states.agent.params["log_std"][:, 0], [-0.5, 0.0], atol=0.1)
+    entropy = np.asarray(metrics.entropy_sum)
+    assert np.isfinite(entropy).all() and entropy[1, 0] > entropy[0, 0]

@@ -276,7 +276,10 @@ def test_every_traceable_field_can_vary_inside_one_program():
                        "critic_v_min": -3.0, "critic_v_max": 3.0, "reward_scale": 0.1,
                        "max_grad_norm": 0.0, "lr_final_fraction": 1.0,
                        "target_noise_sigma": 0.0, "target_noise_clip": 0.3,
-                       "actor_preactivation_penalty": 0.0, "policy_average": 0.0},
+                       "actor_preactivation_penalty": 0.0, "policy_average": 0.0,
+                       # PPO's (a DDPG program reads none of them; tests/test_ppo.py traces them)
+                       "gae_lambda": 0.9, "clip_range": 0.1, "entropy_coef": 0.01,
+                       "value_coef": 1.0, "log_std_init": -1.0},
              "replay": {"alpha": 0.3, "mu": 2.0, "b": 0.1, "beta_start": 0.2, "beta_end": 0.8,
                         "priority_eps": 0.01}}
     configs = [config_from_dict(raw), config_from_dict(
