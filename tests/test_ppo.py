@@ -30,7 +30,8 @@ from uavdef_jax.agents.ppo import (
     value_loss,
 )
 from uavdef_jax.config import AgentConfig, ConfigError, load_config
-from uavdef_jax.training.ppo_program import make_ppo_train, make_ppo_trainer
+from uavdef_jax.training import make_train
+from uavdef_jax.training.ppo_program import make_ppo_trainer
 from uavdef_jax.training.traced import TRACEABLE_FIELDS, field_value, stacked_values, with_values
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -186,7 +187,7 @@ def test_a_rollout_bootstraps_from_the_next_observation_unless_the_episode_ended
 
 
 def test_the_fused_program_trains_seeds_in_one_vmapped_program(tiny_trainer):
-    train = jax.jit(jax.vmap(make_ppo_train(tiny_trainer.config)))
+    train = jax.jit(jax.vmap(make_train(tiny_trainer.config)))
     states, metrics = train(jax.random.split(jax.random.key(0), 2))
     assert tiny_trainer.config.num_iterations == 2
     np.testing.assert_array_equal(metrics.updates, [[4, 4], [4, 4]])

@@ -543,12 +543,6 @@ def _check_consistency(config: Config) -> Config:
             f"train.total_env_steps={config.train.total_env_steps} is invalid: it must be at "
             f"least num_envs * steps_per_iteration = "
             f"{config.train.num_envs * config.train.steps_per_iteration}")
-    if config.on_policy:
-        return _check_on_policy(config, env_params)
-    if config.warmup_iterations >= config.num_iterations and config.train.replay_ratio:
-        raise ConfigError(
-            f"train.warmup_env_steps={config.train.warmup_env_steps} is invalid: it leaves no "
-            f"env steps for learning (total_env_steps={config.train.total_env_steps})")
     _check_int32_counts(config)
     agent = config.agent
     observation_mode = env_params.observation_mode
@@ -557,6 +551,12 @@ def _check_consistency(config: Config) -> Config:
             f"agent.observation_features=body_frame is invalid with "
             f"env.params.observation_mode={observation_mode}: it reads the 'paper' "
             f"observation; use raw")
+    if config.on_policy:
+        return _check_on_policy(config)
+    if config.warmup_iterations >= config.num_iterations and config.train.replay_ratio:
+        raise ConfigError(
+            f"train.warmup_env_steps={config.train.warmup_env_steps} is invalid: it leaves no "
+            f"env steps for learning (total_env_steps={config.train.total_env_steps})")
     if agent.critic_neighbour_actions and observation_mode != "paper":
         raise ConfigError(
             f"agent.critic_neighbour_actions=true is invalid with "
@@ -592,15 +592,10 @@ def _check_consistency(config: Config) -> Config:
     return config
 
 
-def _check_on_policy(config: Config, env_params: EnvParams) -> Config:
-    """The checks of a PPO config (it has no replay buffer, so none of those apply)."""
-    _check_int32_counts(config)
+def _check_on_policy(config: Config) -> Config:
+    """The checks of a PPO config beyond those every config meets (it has no replay
+    buffer, so none of those apply)."""
     agent, train = config.agent, config.train
-    if agent.observation_features == "body_frame" and env_params.observation_mode != "paper":
-        raise ConfigError(
-            f"agent.observation_features=body_frame is invalid with "
-            f"env.params.observation_mode={env_params.observation_mode}: it reads the "
-            f"'paper' observation; use raw")
     if agent.critic_neighbour_actions:
         raise ConfigError("agent.critic_neighbour_actions=true is invalid with agent.kind=ppo: "
                           "it is DDPG's critic; PPO's centralised critic is "

@@ -367,9 +367,8 @@ def _require_stored_shapes(path: Path, item: str, abstract: Any) -> None:
         return
     for leaf_path, shape in _shapes_by_path(abstract).items():
         if leaf_path in stored and stored[leaf_path] != shape:
-            raise CheckpointError(f"checkpoint {str(path)!r} holds arrays of shape "
-                                  f"{stored[leaf_path]} where this config needs {shape} "
-                                  f"(at {'/'.join(leaf_path)}): it comes from another config")
+            raise _shape_error(path, stored[leaf_path], shape,
+                               f" (at {'/'.join(leaf_path)}): it comes from another config")
 
 
 def _restore(path: Path, item: str, abstract: Any) -> Any:
@@ -410,8 +409,13 @@ def restore_policy(path: Path, template: Any) -> Any:
 def _check_shapes(path: Path, abstract: Any, restored: Any) -> None:
     for want, got in zip(jax.tree.leaves(abstract), jax.tree.leaves(restored), strict=True):
         if tuple(want.shape) != tuple(np.shape(got)):
-            raise CheckpointError(f"checkpoint {str(path)!r} holds arrays of shape "
-                                  f"{np.shape(got)} where this config needs {want.shape}")
+            raise _shape_error(path, np.shape(got), want.shape)
+
+
+def _shape_error(path: Path, stored: Sequence[int], needed: Sequence[int],
+                 where: str = "") -> CheckpointError:
+    return CheckpointError(f"checkpoint {str(path)!r} holds arrays of shape {tuple(stored)} "
+                           f"where this config needs {tuple(needed)}{where}")
 
 
 def tree_nbytes(tree: Any) -> int:

@@ -11,14 +11,13 @@ UAVs) is the unit of sampling, so that MAPPO's team critic always sees whole tea
 
 `make_ppo_trainer(config)` binds the pieces of a `Config` of ``agent.kind: ppo``
 (the rollout is `train.steps_per_iteration` cycles); the chunked CLI runner drives
-it exactly as it drives the DDPG `Trainer`. `make_ppo_train(config)` returns
-`train(key)`, a pure function that compiles once and can be vmapped over seeds, as
-`uavdef_jax.training.program.make_train` does for DDPG.
+it exactly as it drives the DDPG `Trainer`, and `uavdef_jax.training.make_train(config)`
+returns its pure `train(key)` (one compiled program, vmappable over seeds) as it does
+DDPG's.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from typing import NamedTuple
 
 import jax
@@ -169,11 +168,9 @@ class PPOTrainer:
                                             jax.random.split(key, self.agent.config.ppo_epochs))
         return agent_state, jax.tree.map(jnp.sum, metrics)
 
-    def iteration(self, state: PPOTrainState,
-                  index: jax.Array | None = None) -> tuple[PPOTrainState, PPOIterationMetrics]:
-        """One iteration of collect -> advantages -> learn (`index` unused: PPO's
-        schedules run on the optimiser's step count)."""
-        del index
+    def iteration(self, state: PPOTrainState) -> tuple[PPOTrainState, PPOIterationMetrics]:
+        """One iteration of collect -> advantages -> learn (PPO's schedules run on the
+        optimiser's step count, not on the iteration)."""
         key, collect_key, learn_key = jax.random.split(state.key, 3)
         state, rollout, (episodes, returns, lengths, outcomes) = self.collect(state,
                                                                               collect_key)
@@ -214,15 +211,3 @@ def make_ppo_trainer(config: Config) -> PPOTrainer:
     action_scale = (env_params.accel_tangential_max, env_params.accel_normal_max)
     return PPOTrainer(config=config, env=UAVDefenseEnv(), env_params=env_params,
                       agent=make_ppo(config.agent, action_scale, config.num_updates))
-
-
-def make_ppo_train(config: Config
-                   ) -> Callable[[jax.Array], tuple[PPOTrainState, PPOIterationMetrics]]:
-    """`train(key) -> (final state, metrics stacked [num_iterations])`, pure: jit it, or
-    `jax.jit(jax.vmap(train))(keys)` for several seeds in one program."""
-    trainer = make_ppo_trainer(config)
-
-    def train(key: jax.Array):
-        return trainer.run_iterations(trainer.init(key), config.num_iterations)
-
-    return train

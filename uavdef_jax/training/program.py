@@ -528,7 +528,8 @@ def iterations_program(build_trainer: Callable[[Any], Trainer], num_devices: int
 
 
 def make_train(config: Config) -> Callable[[jax.Array], tuple[TrainState, IterationMetrics]]:
-    """`train(key) -> (final TrainState, IterationMetrics stacked [num_iterations])`.
+    """`train(key) -> (final TrainState, IterationMetrics stacked [num_iterations])`
+    (for ``agent.kind: ppo``, PPO's `PPOTrainState` and `PPOIterationMetrics`).
 
     Pure and compiled as one program: `jax.jit(make_train(config))(key)`, or
     `jax.jit(jax.vmap(make_train(config)))(keys)` for several seeds at once
