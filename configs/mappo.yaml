@@ -17,8 +17,8 @@ agent:
   actor_output: clip
   observation_features: body_frame
   optimizer: adam
-  actor_lr: 1.0e-3
-  critic_lr: 1.0e-3
+  actor_lr: 3.0e-3
+  critic_lr: 3.0e-3
   lr_final_fraction: 0.1
   max_grad_norm: 0.5
   gamma: 0.99

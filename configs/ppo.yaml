@@ -3,7 +3,11 @@
 # configs/ppo.yaml --num-envs 4096` on a 2-core CPU. The env's shaping is the default
 # config's (configs/default.yaml says why). A rollout is 16 cycles of every env slot
 # (train.steps_per_iteration); each is learned from in 4 epochs of 16 minibatches. The
-# replay section does not apply to PPO. docs/tuning.md has the runs behind these values.
+# replay section does not apply to PPO. docs/tuning.md ("Issue 23") has the runs behind
+# these values: learning rates of 3e-3 (1e-3 and 3e-4 took too small steps: an approximate
+# KL per update of 0.003 and 0.001), rollouts of 16 cycles (of 4: the policy narrowed
+# early and stalled near 93%) and a critic of [256, 256] (one of [128, 128] made an
+# iteration 1.7x faster and learned so much less per env step that it reached 95% later).
 env:
   num_uavs: 5
   params:
@@ -18,8 +22,8 @@ agent:
   actor_output: clip
   observation_features: body_frame
   optimizer: adam
-  actor_lr: 1.0e-3
-  critic_lr: 1.0e-3
+  actor_lr: 3.0e-3
+  critic_lr: 3.0e-3
   lr_final_fraction: 0.1
   max_grad_norm: 0.5
   gamma: 0.99

@@ -18,7 +18,7 @@ COMMANDS = {target.partition(":")[0] for target in SCRIPTS.values()}
 def test_every_console_script_resolves_to_a_main():
     assert set(SCRIPTS) == {"uavdef-train", "uavdef-evaluate", "uavdef-export", "uavdef-rollout",
                             "uavdef-sweep-eval", "uavdef-figures", "uavdef-scenarios",
-                            "uavdef-leaderboard"}
+                            "uavdef-leaderboard", "uavdef-learners"}
     for target in SCRIPTS.values():
         module, _, attribute = target.partition(":")
         assert attribute == "main"
@@ -49,6 +49,7 @@ LONG = "x" * 300  # longer than a file name may be (255 bytes on ext4, tmpfs, ov
     ("uavdef_jax.experiments.scenarios", ["--seed", "-1"]),
     ("uavdef_jax.experiments.scenarios", ["--out", "{tmp}"]),
     ("uavdef_jax.experiments.scenarios", ["--json", "{tmp}/{long}.json"]),
+    ("uavdef_jax.experiments.learners", ["--run", "A={tmp}/{long}", "--out", "{tmp}/out"]),
 ])
 def test_bad_input_is_one_line_naming_the_command(tmp_path, capsys, module, argv):
     """Fails before anything is compiled: a config error, a bad size, or a path whose

@@ -19,6 +19,11 @@ CONFIG = ROOT / "configs" / "paper.yaml"
 TINY = canonical_overrides()
 ENV_STEPS = 8 * CHUNKS * ITERATIONS_PER_CHUNK
 EPISODES = 16  # test_evaluate.py's: the same compiled rollouts
+# The notebook's PPO run: configs/ppo.yaml at a tiny size, 4 iterations in 2 chunks.
+TINY_PPO = ["agent.actor_hidden=[16]", "agent.critic_hidden=[16]", "agent.ppo_epochs=2",
+            "agent.ppo_minibatches=2", "train.num_envs=8", "train.steps_per_iteration=4",
+            "train.num_chunks=2", "train.checkpoint_every_chunks=2",
+            f"train.greedy_eval_episodes={EPISODES}"]
 
 
 def repo_state() -> tuple:
@@ -45,6 +50,8 @@ def test_the_notebook_runs_top_to_bottom(tmp_path, monkeypatch, default_compile)
                         ("UAVDEF_NOTEBOOK_ENV_STEPS", ENV_STEPS),
                         ("UAVDEF_NOTEBOOK_EPISODES", EPISODES),
                         ("UAVDEF_NOTEBOOK_SET", " ".join(TINY)),
+                        ("UAVDEF_NOTEBOOK_PPO_ENV_STEPS", 8 * 4 * 4),
+                        ("UAVDEF_NOTEBOOK_PPO_SET", " ".join(TINY_PPO)),
                         ("UAVDEF_PRETRAINED", pretrained), ("UAVDEF_NOTEBOOK_OUT", out)]:
         monkeypatch.setenv(name, str(value))
     untouched = repo_state()
@@ -57,14 +64,16 @@ def test_the_notebook_runs_top_to_bottom(tmp_path, monkeypatch, default_compile)
     text = "".join(o.get("text", "") for o in outputs if o.output_type == "stream")
     assert f"repository {ROOT}" in text
     for expected in ("policy intercept", "small run, 5 UAVs", "pretrained, 5 UAVs",
-                     "pretrained, 30 UAVs", f"of {EPISODES} |"):
+                     "pretrained, 30 UAVs", f"of {EPISODES} |",
+                     "PPO (own critic) trained 128 env steps"):
         assert expected in text, expected
     images = [o for o in outputs if "image/png" in o.get("data", {})]
-    assert len(images) == 4  # curves of both runs, trajectories at 5 and 30 UAVs
+    assert len(images) == 5  # curves of the three runs, trajectories at 5 and 30 UAVs
     assert sorted(p.name for p in (out / "figures").iterdir()) == [
-        "curves_pretrained.png", "curves_small-run.png", "trajectory_30uav.png",
-        "trajectory_5uav.png"]
+        "curves_pretrained.png", "curves_small-ppo-run.png", "curves_small-run.png",
+        "trajectory_30uav.png", "trajectory_5uav.png"]
     assert (out / "small-run" / "metrics.csv").is_file()
+    assert "approx_kl" in (out / "small-ppo-run" / "metrics.csv").read_text().splitlines()[0]
     assert (out / "small-5uav" / "policy").is_dir()
     # Nothing was written into the repository.
     assert repo_state() == untouched

@@ -13,6 +13,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from jax.sharding import PartitionSpec as P
 from tiny_runs import learning_columns, metrics_rows
 
 import train
@@ -30,6 +31,7 @@ from uavdef_jax.agents.ppo import (
     value_loss,
 )
 from uavdef_jax.config import AgentConfig, ConfigError, load_config
+from uavdef_jax.devices import DATA_AXIS, device_mesh
 from uavdef_jax.training import make_train
 from uavdef_jax.training.ppo_program import make_ppo_trainer
 from uavdef_jax.training.traced import TRACEABLE_FIELDS, field_value, stacked_values, with_values
@@ -163,11 +165,15 @@ def test_updates_on_one_batch_fit_its_value_targets():
     ("agent.gae_lambda=1.5", "agent.gae_lambda=1.5 is invalid: must be in [0, 1]"),
     ("agent.clip_range=-0.1", "agent.clip_range=-0.1 is invalid: must be >= 0"),
     ("agent.critic_neighbour_actions=true", "PPO's centralised critic is agent.critic_input"),
-    ("train.num_devices=2", "PPO trains on one device"),
+    ("train.num_devices=3", "train.num_devices=3 is invalid: train.num_envs=4 is not a "
+                            "multiple of it"),
+    ("agent.ppo_minibatches=32 train.num_devices=2",
+     "train.num_devices=2 is invalid: a minibatch's team steps (num_envs * "
+     "steps_per_iteration / agent.ppo_minibatches)=1 is not a multiple of it"),
 ])
 def test_a_bad_ppo_config_is_refused_naming_the_field(override, message):
     with pytest.raises(ConfigError, match=re.escape(message)):
-        load_config(ROOT / "configs/mappo.yaml", [*TINY_PPO, override])
+        load_config(ROOT / "configs/mappo.yaml", [*TINY_PPO, *override.split()])
 
 
 @pytest.fixture(scope="module")
@@ -202,18 +208,20 @@ def test_the_fused_program_trains_seeds_in_one_vmapped_program(tiny_trainer):
 
 
 def _tiny_train_args(run_dir: Path) -> list[str]:
-    """train.py arguments of the tiny MAPPO run: 4 chunks, checkpoints at 2 and 4."""
+    """train.py arguments of the tiny MAPPO run on both devices: 4 chunks, checkpoints at
+    2 and 4."""
     sets = [arg for override in TINY_PPO + ["train.num_chunks=4",
                                             "train.checkpoint_every_chunks=2",
                                             "train.total_env_steps=256"]
             for arg in ("--set", override)]
     return ["--config", str(ROOT / "configs/mappo.yaml"), "--run-dir", str(run_dir),
-            "--no-progress", *sets]
+            "--no-progress", "--devices", "2", *sets]
 
 
 def test_train_py_runs_ppo_resumes_it_exactly_and_evaluate_reads_its_policy(tmp_path):
     whole, killed = tmp_path / "whole", tmp_path / "killed"
     assert train.main(_tiny_train_args(whole)) == 0
+    assert load_config(whole / "config.yaml").train.num_devices == 2
     rows = learning_columns(metrics_rows(whole))
     assert [row["updates"] for row in rows] == ["8", "16", "24", "32"]
     for column in ("policy_loss", "value_loss", "entropy", "approx_kl", "clip_fraction",
@@ -251,3 +259,42 @@ def test_ppo_s_traced_fields_vary_inside_one_program(tiny_trainer):
     np.testing.assert_allclose(states.agent.params["log_std"][:, 0], [-0.5, 0.0], atol=0.1)
     entropy = np.asarray(metrics.entropy_sum)
     assert np.isfinite(entropy).all() and entropy[1, 0] > entropy[0, 0]
+
+
+def test_a_data_parallel_ppo_update_equals_the_update_on_the_whole_minibatch(tiny_trainer):
+    """Two devices with half a minibatch each (advantages normalised over both, gradients
+    averaged) take the very step of one device with all of it."""
+    config = tiny_trainer.config.agent
+    one = make_ppo(config, SCALE, num_updates=10)
+    split = make_ppo(config, SCALE, num_updates=10, gradient_axis=DATA_AXIS)
+    state = one.init(jax.random.key(0), OBS_DIM, 3)
+    keys = jax.random.split(jax.random.key(1), 5)
+    batch = Batch(obs=jax.random.normal(keys[0], (8, 3, OBS_DIM)),
+                  u=jax.random.normal(keys[1], (8, 3, 2)),
+                  old_log_prob=jax.random.normal(keys[2], (8, 3)) - 2.0,
+                  advantages=3.0 * jax.random.normal(keys[3], (8, 3)) + 1.0,
+                  targets=jax.random.normal(keys[4], (8, 3)))
+    sharded = jax.jit(jax.shard_map(split.update, mesh=device_mesh(2),
+                                    in_specs=(P(), P(DATA_AXIS)), out_specs=(P(), P()),
+                                    check_vma=False))
+    expected_state, expected_metrics = jax.jit(one.update)(state, batch)
+    got_state, got_metrics = sharded(state, batch)
+    for want, got in zip(jax.tree.leaves((expected_state, expected_metrics)),
+                         jax.tree.leaves((got_state, got_metrics)), strict=True):
+        np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-6)
+
+
+def test_two_devices_collect_one_device_s_rollout_and_learn_in_step(tiny_trainer):
+    """The first rollout (before any update) is the same on one and on two devices; both
+    devices then hold the same networks, having taken the same number of steps."""
+    runs = {devices: jax.jit(make_train(dataclasses.replace(
+        tiny_trainer.config, train=dataclasses.replace(tiny_trainer.config.train,
+                                                      num_devices=devices))))(
+        jax.random.key(5)) for devices in (1, 2)}
+    (one_state, one), (two_state, two) = runs[1], runs[2]
+    for name in ("episodes", "length_sum", "outcomes", "env_steps", "updates"):
+        np.testing.assert_array_equal(getattr(two, name)[0], getattr(one, name)[0])
+    np.testing.assert_allclose(two.return_sum[0], one.return_sum[0], rtol=1e-5)
+    assert two_state.obs.shape == (2, 2) + one_state.obs.shape[1:]  # [devices, slots, ...]
+    assert int(two_state.agent.update_count) == int(one_state.agent.update_count) == 8
+    assert np.isfinite(np.asarray(two.value_loss_sum)).all()

@@ -27,6 +27,7 @@ NAMES = {
     "uavdef_jax.experiments.figures": "uavdef-figures",
     "uavdef_jax.experiments.scenarios": "uavdef-scenarios",
     "uavdef_jax.experiments.leaderboard": "uavdef-leaderboard",
+    "uavdef_jax.experiments.learners": "uavdef-learners",
 }
 
 

@@ -258,7 +258,9 @@ class TrainConfig:
     num_devices: devices the run is data-parallel over (`uavdef_jax.training.sharding`):
         each holds num_envs / num_devices env slots and replay.capacity / num_devices
         transitions, samples replay.batch_size / num_devices of them per update, and the
-        gradients are averaged over the devices. 1: the plain one-device program.
+        gradients are averaged over the devices (PPO: each takes num_envs / num_devices
+        env slots of every rollout and batch / num_devices team steps of every
+        minibatch). 1: the plain one-device program.
     """
 
     num_envs: int = 64
@@ -606,9 +608,7 @@ def _check_on_policy(config: Config) -> Config:
             f"agent.ppo_minibatches={agent.ppo_minibatches} is invalid: a rollout's "
             f"num_envs * steps_per_iteration = {team_steps} team steps do not split into "
             f"that many equal minibatches")
-    if train.num_devices != 1:
-        raise ConfigError(f"train.num_devices={train.num_devices} is invalid with "
-                          f"agent.kind=ppo: PPO trains on one device (use --devices 1)")
+    _check_divisible_by_devices(config)
     return config
 
 
@@ -636,7 +636,13 @@ def _check_int32_counts(config: Config) -> None:
 
 def _device_shares(config: Config) -> dict[str, int]:
     """The sizes a sharded run splits evenly over its devices, by config name."""
-    shares = {"train.num_envs": config.train.num_envs, "replay.capacity": config.replay.capacity,
+    train = config.train
+    if config.on_policy:
+        return {"train.num_envs": train.num_envs,
+                "a minibatch's team steps (num_envs * steps_per_iteration / "
+                "agent.ppo_minibatches)":
+                    train.num_envs * train.steps_per_iteration // config.agent.ppo_minibatches}
+    shares = {"train.num_envs": train.num_envs, "replay.capacity": config.replay.capacity,
               "replay.batch_size": config.replay.batch_size}
     if config.replay.staging:
         shares["the transitions kept by the staging filter per iteration"] = (
@@ -661,8 +667,6 @@ def largest_device_count(configs: Sequence[Config], available: int) -> int:
     """
     if available < 1:
         raise ValueError(f"available={available} devices: need at least 1")
-    if any(config.on_policy for config in configs):
-        return 1  # PPO trains on one device
     return next(count for count in range(available, 0, -1)
                 if all(value % count == 0 for config in configs
                        for value in _device_shares(config).values()))

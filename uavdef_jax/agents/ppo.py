@@ -75,9 +75,15 @@ def generalised_advantages(rewards: jax.Array, values: jax.Array, next_values: j
     return advantages, advantages + values
 
 
-def normalise(advantages: jax.Array) -> jax.Array:
-    """`advantages` shifted to mean 0 and scaled to std 1 over all their entries."""
-    return (advantages - jnp.mean(advantages)) / (jnp.std(advantages) + ADVANTAGE_EPS)
+def normalise(advantages: jax.Array, axis_name: str | None = None) -> jax.Array:
+    """`advantages` shifted to mean 0 and scaled to std 1 over all their entries (with
+    `axis_name`, inside `shard_map`: over the entries of every device, equal shares)."""
+    def mean(x):
+        local = jnp.mean(x)
+        return local if axis_name is None else jax.lax.pmean(local, axis_name)
+
+    centred = advantages - mean(advantages)
+    return centred / (jnp.sqrt(mean(jnp.square(centred))) + ADVANTAGE_EPS)
 
 
 def clipped_surrogate_loss(log_prob: jax.Array, old_log_prob: jax.Array,
@@ -170,6 +176,9 @@ class PPO:
     actor: Actor = struct.field(pytree_node=False)
     critic: nn.Module = struct.field(pytree_node=False)
     optimizer: optax.GradientTransformation = struct.field(pytree_node=False)
+    # Inside `shard_map` over this mesh axis, each device holds a share of every minibatch:
+    # the gradients, the advantages' moments and the metrics are averaged over it.
+    gradient_axis: str | None = struct.field(pytree_node=False, default=None)
 
     def init(self, key: jax.Array, obs_dim: int, num_uavs: int) -> PPOState:
         """Fresh actor and critic, the log std at `log_std_init`."""
@@ -194,8 +203,13 @@ class PPO:
     def sample(self, params: Params, obs: jax.Array, key: jax.Array):
         """(u, action, log_prob) for observations [..., obs_dim]: u [..., 2] drawn from the
         policy, the action its squash in physical units, and log pi(u) [...]."""
+        return self.sample_with_noise(params, obs,
+                                      jax.random.normal(key, obs.shape[:-1] + (2,)))
+
+    def sample_with_noise(self, params: Params, obs: jax.Array, standard_normal: jax.Array):
+        """`sample` with its standard normal draw [..., 2] given."""
         mean = self.actor.apply(params["actor"], obs, squash=False)
-        u = mean + jnp.exp(params["log_std"]) * jax.random.normal(key, mean.shape)
+        u = mean + jnp.exp(params["log_std"]) * standard_normal
         return u, self.actor.squash(u), gaussian_log_prob(u, mean, params["log_std"])
 
     def values(self, critic_params: Params, team_obs: jax.Array) -> jax.Array:
@@ -208,7 +222,7 @@ class PPO:
         config = self.config
         mean = self.actor.apply(params["actor"], batch.obs, squash=False)
         log_prob = gaussian_log_prob(batch.u, mean, params["log_std"])
-        advantages = normalise(batch.advantages)
+        advantages = normalise(batch.advantages, self.gradient_axis)
         policy = clipped_surrogate_loss(log_prob, batch.old_log_prob, advantages,
                                         config.clip_range)
         critic = value_loss(self.values(params["critic"], batch.obs), batch.targets)
@@ -221,18 +235,22 @@ class PPO:
         return policy + config.value_coef * critic - config.entropy_coef * entropy, metrics
 
     def update(self, state: PPOState, batch: Batch) -> tuple[PPOState, LossMetrics]:
-        """One gradient step on `batch`."""
+        """One gradient step on `batch` (with `gradient_axis`: this device's share of it)."""
         grads, metrics = jax.grad(self.loss, has_aux=True)(state.params, batch)
+        if self.gradient_axis is not None:
+            grads, metrics = jax.lax.pmean((grads, metrics), self.gradient_axis)
         updates, opt_state = self.optimizer.update(grads, state.opt_state, state.params)
         return PPOState(params=optax.apply_updates(state.params, updates),
                         opt_state=opt_state, update_count=state.update_count + 1), metrics
 
 
 def make_ppo(config: AgentConfig, action_scale: tuple[float, float],
-             num_updates: int = 0) -> PPO:
+             num_updates: int = 0, gradient_axis: str | None = None) -> PPO:
     """Bind `config` (``kind: ppo``). The actor and its log std step with `actor_lr`, the
     critic with `critic_lr`, both after one clip of the joint gradient's global norm, and
-    both rates decay linearly over `num_updates` gradient steps to `lr_final_fraction`."""
+    both rates decay linearly over `num_updates` gradient steps to `lr_final_fraction`.
+    With `gradient_axis` every update averages its gradients over that mesh axis
+    (`jax.lax.pmean`): the data-parallel step of `train.num_devices` > 1."""
     features = config.observation_features
     actor = Actor(hidden=tuple(config.actor_hidden), action_scale=tuple(action_scale),
                   output=config.actor_output, features=features)
@@ -242,7 +260,8 @@ def make_ppo(config: AgentConfig, action_scale: tuple[float, float],
     else:
         critic = OwnCritic(hidden=tuple(config.critic_hidden), features=features)
     return PPO(config=config, action_scale=tuple(action_scale), actor=actor, critic=critic,
-               optimizer=_optimizer_of_networks(config, num_updates))
+               optimizer=_optimizer_of_networks(config, num_updates),
+               gradient_axis=gradient_axis)
 
 
 def _optimizer_of_networks(config: AgentConfig, num_updates: int):

@@ -14,6 +14,13 @@ UAVs) is the unit of sampling, so that MAPPO's team critic always sees whole tea
 it exactly as it drives the DDPG `Trainer`, and `uavdef_jax.training.make_train(config)`
 returns its pure `train(key)` (one compiled program, vmappable over seeds) as it does
 DDPG's.
+
+With `train.num_devices` D > 1 (`uavdef_jax.training.sharding`) device d holds env
+slots d * E/D ... (d + 1) * E/D - 1 and plays them on its share of the very draws one
+device would make (a rollout with given networks is the same whatever D); it shuffles
+its own share of the rollout into the epochs' minibatches (its folded key), and the
+gradients and the advantages' moments of every minibatch are averaged over the
+devices, so every device takes the same step.
 """
 
 from __future__ import annotations
@@ -26,11 +33,13 @@ from flax import struct
 
 from uavdef_jax.agents.ppo import PPO, Batch, PPOState, generalised_advantages, make_ppo
 from uavdef_jax.config import Config
+from uavdef_jax.devices import DATA_AXIS, device_mesh
 from uavdef_jax.env.environment import UAVDefenseEnv
 from uavdef_jax.env.params import EnvParams
 from uavdef_jax.env.state import EnvState
 from uavdef_jax.evaluation.rollouts import play_first_episodes
 from uavdef_jax.training.episodes import ended_episode_sums
+from uavdef_jax.training.sharding import device_key, device_layout, local_slice
 
 
 @struct.dataclass
@@ -38,7 +47,7 @@ class PPOTrainState:
     """Everything the next iteration depends on."""
 
     agent: PPOState
-    env_state: EnvState  # leaves [num_envs, ...]
+    env_state: EnvState  # leaves [num_envs, ...] ([D, num_envs / D, ...] with D devices)
     obs: jax.Array  # [num_envs, num_uavs, obs_dim]
     episode_return: jax.Array  # [num_envs] running team return (mean over UAVs)
     key: jax.Array  # PRNG key of the next iteration
@@ -82,11 +91,20 @@ class PPOTrainer:
     env: UAVDefenseEnv = struct.field(pytree_node=False)
     env_params: EnvParams
     agent: PPO = struct.field(pytree_node=False)
-    num_shards: int = struct.field(pytree_node=False, default=1)  # PPO runs on one device
+
+    @property
+    def num_shards(self) -> int:
+        """Devices the run is split over (`train.num_devices`)."""
+        return self.config.train.num_devices
 
     @property
     def num_envs(self) -> int:
         return self.config.train.num_envs
+
+    @property
+    def local_num_envs(self) -> int:
+        """Env slots of one device: num_envs / num_devices."""
+        return self.num_envs // self.num_shards
 
     @property
     def rollout_length(self) -> int:
@@ -94,31 +112,39 @@ class PPOTrainer:
         return self.config.train.steps_per_iteration
 
     def init(self, key: jax.Array) -> PPOTrainState:
-        """Fresh networks and `num_envs` freshly reset episodes."""
+        """Fresh networks and `num_envs` freshly reset episodes (in the device layout of
+        `uavdef_jax.training.sharding` with `num_devices` > 1)."""
         agent_key, reset_key, next_key = jax.random.split(key, 3)
         obs, env_state = jax.vmap(self.env.reset, (0, None))(
             jax.random.split(reset_key, self.num_envs), self.env_params)
-        return PPOTrainState(
+        state = PPOTrainState(
             agent=self.agent.init(agent_key, self.env_params.observation_dim,
                                   self.env_params.num_uavs),
             env_state=env_state, obs=obs,
             episode_return=jnp.zeros((self.num_envs,), jnp.float32),
             key=next_key, iteration=jnp.zeros((), jnp.int32))
+        if self.num_shards == 1:
+            return state
+        return device_layout(state, self.num_shards)
 
     def collect(self, state: PPOTrainState, key: jax.Array):
-        """`rollout_length` cycles of the stochastic policy on every env slot: the
-        advanced state, the `Rollout` and the episode metrics summed over the cycles."""
+        """`rollout_length` cycles of the stochastic policy on every (this device's) env
+        slot: the advanced state, the `Rollout` and the episode metrics summed over the
+        cycles."""
         params = state.agent.params
         step = jax.vmap(self.env.step, (0, 0, 0, None))
         reward_scale = self.agent.config.reward_scale
+        num_uavs = self.env_params.num_uavs
 
         def one_cycle(carry, cycle_key):
             env_state, obs, episode_return = carry
             sample_key, step_key = jax.random.split(cycle_key)
-            u, action, log_prob = self.agent.sample(params, obs, sample_key)
+            standard_normal = local_slice(
+                jax.random.normal(sample_key, (self.num_envs, num_uavs, 2)), self.num_shards)
+            u, action, log_prob = self.agent.sample_with_noise(params, obs, standard_normal)
             next_obs, env_state, reward, terminated, truncated, info = step(
-                jax.random.split(step_key, self.num_envs), env_state, action,
-                self.env_params)
+                local_slice(jax.random.split(step_key, self.num_envs), self.num_shards),
+                env_state, action, self.env_params)
             done = terminated | truncated
             per_uav = reward.shape
             rollout = Rollout(
@@ -138,11 +164,12 @@ class PPOTrainer:
         return state, rollout, jax.tree.map(lambda m: jnp.sum(m, axis=0), metrics)
 
     def batch(self, rollout: Rollout) -> Batch:
-        """The rollout's team steps [T * E, N, ...] with their advantages and value targets."""
+        """The rollout's team steps [T * E, N, ...] (E this device's env slots) with their
+        advantages and value targets."""
         advantages, targets = generalised_advantages(
             rollout.reward, rollout.value, rollout.next_value, rollout.terminated,
             rollout.done, self.agent.config.gamma, self.agent.config.gae_lambda)
-        team_steps = self.rollout_length * self.num_envs
+        team_steps = self.rollout_length * self.local_num_envs
 
         def flat(x):
             return x.reshape((team_steps,) + x.shape[2:])
@@ -153,7 +180,8 @@ class PPOTrainer:
 
     def learn(self, agent_state: PPOState, batch: Batch, key: jax.Array):
         """`agent.ppo_epochs` shuffled passes over `batch`, `agent.ppo_minibatches`
-        gradient steps each: the new agent state and the `LossMetrics` summed over them."""
+        gradient steps each: the new agent state and the `LossMetrics` summed over them.
+        With several devices each shuffles its own share (`key` folded with its index)."""
         team_steps = batch.obs.shape[0]
         minibatches = self.agent.config.ppo_minibatches
         size = team_steps // minibatches
@@ -164,8 +192,9 @@ class PPOTrainer:
                                                                + x.shape[1:]), batch)
             return jax.lax.scan(self.agent.update, agent_state, shuffled)
 
-        agent_state, metrics = jax.lax.scan(one_epoch, agent_state,
-                                            jax.random.split(key, self.agent.config.ppo_epochs))
+        epoch_keys = jax.random.split(device_key(key, self.num_shards),
+                                      self.agent.config.ppo_epochs)
+        agent_state, metrics = jax.lax.scan(one_epoch, agent_state, epoch_keys)
         return agent_state, jax.tree.map(jnp.sum, metrics)
 
     def iteration(self, state: PPOTrainState) -> tuple[PPOTrainState, PPOIterationMetrics]:
@@ -193,11 +222,14 @@ class PPOTrainer:
         return jax.lax.scan(lambda s, _: self.iteration(s), state, None, num_iterations)
 
     def greedy_outcomes(self, actor_params, key: jax.Array, num_episodes: int) -> jax.Array:
-        """Outcome codes [num_episodes] of noise-free episodes of the actor (its clipped mean)."""
+        """Outcome codes [num_episodes] of noise-free episodes of the actor (its clipped
+        mean), split over a sharded run's devices when they divide evenly."""
         def act(_, obs):
             return self.agent.act(actor_params, obs)
 
-        return play_first_episodes(self.env, act, self.env_params, key, num_episodes)[0]
+        split = self.num_shards > 1 and num_episodes % self.num_shards == 0
+        mesh = device_mesh(self.num_shards) if split else None
+        return play_first_episodes(self.env, act, self.env_params, key, num_episodes, mesh)[0]
 
 
 def _per_uav(flags: jax.Array, shape: tuple[int, ...]) -> jax.Array:
@@ -209,5 +241,7 @@ def make_ppo_trainer(config: Config) -> PPOTrainer:
     """Bind env and learner of a validated `Config` of ``agent.kind: ppo``."""
     env_params = config.env.make_params()
     action_scale = (env_params.accel_tangential_max, env_params.accel_normal_max)
+    gradient_axis = DATA_AXIS if config.train.num_devices > 1 else None
     return PPOTrainer(config=config, env=UAVDefenseEnv(), env_params=env_params,
-                      agent=make_ppo(config.agent, action_scale, config.num_updates))
+                      agent=make_ppo(config.agent, action_scale, config.num_updates,
+                                     gradient_axis))

@@ -59,8 +59,15 @@ from uavdef_jax.replay import (
 from uavdef_jax.training.episodes import ended_episode_sums
 from uavdef_jax.training.neighbours import with_neighbour_context
 from uavdef_jax.training.nstep import Step, n_step_transition, one_step_transition, push
-from uavdef_jax.training.ppo_program import PPOTrainer, make_ppo_trainer
-from uavdef_jax.training.sharding import device_layout, device_view, local_view, state_specs
+from uavdef_jax.training.ppo_program import PPOIterationMetrics, PPOTrainer, make_ppo_trainer
+from uavdef_jax.training.sharding import (
+    device_key,
+    device_layout,
+    device_view,
+    local_slice,
+    local_view,
+    state_specs,
+)
 
 
 class UpdateKeys(NamedTuple):
@@ -190,22 +197,14 @@ class Trainer:
         return self.local_slice(self.exploration_sigma(iteration))
 
     def local_slice(self, per_env: jax.Array) -> jax.Array:
-        """This device's env slots [local_num_envs, ...] of a per-env array [num_envs, ...].
-
-        The identity on one device; inside `shard_map` device d takes slots
-        d * E/D ... (d + 1) * E/D - 1.
-        """
-        if self.num_shards == 1:
-            return per_env
-        first = jax.lax.axis_index(DATA_AXIS) * self.local_num_envs
-        return jax.lax.dynamic_slice_in_dim(per_env, first, self.local_num_envs)
+        """This device's env slots [local_num_envs, ...] of a per-env array [num_envs, ...]
+        (`uavdef_jax.training.sharding.local_slice`)."""
+        return local_slice(per_env, self.num_shards)
 
     def device_key(self, key: jax.Array) -> jax.Array:
-        """`key` made this device's own (folded with its index) inside `shard_map`, for
-        the draws that must differ between devices: replay samples, staging, TD3 noise."""
-        if self.num_shards == 1:
-            return key
-        return jax.random.fold_in(key, jax.lax.axis_index(DATA_AXIS))
+        """`key` made this device's own, for the draws that must differ between devices:
+        replay samples, staging, TD3 noise (`uavdef_jax.training.sharding.device_key`)."""
+        return device_key(key, self.num_shards)
 
     def progress(self, iteration: jax.Array) -> jax.Array:
         """Fraction of the run's env steps collected before `iteration`, in [0, 1]."""
@@ -471,25 +470,28 @@ def make_trainer(config: Config) -> Trainer | PPOTrainer:
     )
 
 
-def all_devices_metrics(metrics: IterationMetrics) -> IterationMetrics:
+# Per-device sums that add up over the devices; the update and env-step counts are
+# already global, and every other metric is a mean over an equal share.
+DEVICE_TOTALS = ("episodes", "return_sum", "length_sum", "outcomes")
+GLOBAL_COUNTS = ("updates", "env_steps")
+
+
+def all_devices_metrics(metrics: IterationMetrics | PPOIterationMetrics):
     """Inside `shard_map`: one device's metrics -> the whole run's (the same on every device).
 
-    Episode counts and sums add up over the devices; the losses, Q and the noise
-    scale are means over equal shares, so their mean over the devices is the
+    Episode counts and sums add up over the devices; the losses, Q, the noise scale and
+    PPO's diagnostics are means over equal shares, so their mean over the devices is the
     global one; the update and env-step counts are already global.
     """
-    def total(x):
-        return jax.lax.psum(x, DATA_AXIS)
+    def whole_run(name, value):
+        if name in GLOBAL_COUNTS:
+            return value
+        if name in DEVICE_TOTALS:
+            return jax.lax.psum(value, DATA_AXIS)
+        return jax.lax.pmean(value, DATA_AXIS)
 
-    def mean(x):
-        return jax.lax.pmean(x, DATA_AXIS)
-
-    return metrics._replace(
-        episodes=total(metrics.episodes), return_sum=total(metrics.return_sum),
-        length_sum=total(metrics.length_sum), outcomes=total(metrics.outcomes),
-        critic_loss_sum=mean(metrics.critic_loss_sum),
-        actor_loss_sum=mean(metrics.actor_loss_sum), q_sum=mean(metrics.q_sum),
-        noise_sigma=mean(metrics.noise_sigma))
+    return type(metrics)(*(whole_run(name, value)
+                           for name, value in zip(metrics._fields, metrics, strict=True)))
 
 
 def iterations_program(build_trainer: Callable[[Any], Trainer], num_devices: int,

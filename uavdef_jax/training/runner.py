@@ -179,8 +179,8 @@ def disk_plan(members: Sequence[Member], sizes: Sequence[tuple[int, int]]) -> Di
     keeps = {m.config.train.keep_checkpoints for m in members}
     if len(set(sizes)) == 1 and len(keeps) == 1:
         detail = (f"{len(members)} run(s) x ({keeps.pop()} kept + 1 being written) x "
-                  f"{format_bytes(sizes[0][0])} (the whole replay buffer, uncompressed), "
-                  f"plus best policies")
+                  f"{format_bytes(sizes[0][0])} (the whole train state with any replay "
+                  f"buffer, uncompressed), plus best policies")
     else:
         detail = f"{len(members)} runs of {len(set(sizes))} sizes"
     return DiskPlan(sum(needs), used, shutil.disk_usage(directory).free, directory, detail)

@@ -29,11 +29,13 @@ MetricsBySeed = Mapping[int, Metrics]
 EPISODES = "episodes"
 UPDATES = "updates"
 WALL_TIME = "wall_time_s"
+ENV_STEPS = "env_steps"
 RETURN = "return_mean"
 SUCCESS = "success_rate"  # metrics column (training success), key of `summarize_outcomes`
 CRASHES = "crashed_uavs_per_episode"  # key of a `summarize_outcomes` dict
 PAPER_EPISODES = 1250  # the paper trains five UAVs for 1250 episodes (Sec. 5)
 SUCCESS_LINES = (0.95, 0.99)
+LEARNER_COLORS = ("tab:red", "tab:blue", "tab:purple", "tab:olive", "tab:cyan", "tab:brown")
 BASELINE_COLORS = {"intercept": "tab:green", "pursuit": "tab:orange", "random": "tab:gray"}
 
 
@@ -158,18 +160,18 @@ def plot_sample_efficiency(metrics_by_seed: MetricsBySeed) -> Figure:
     return fig
 
 
-def time_to_threshold(metrics_by_seed: MetricsBySeed,
-                      threshold: float) -> dict[int, dict[str, float | None]]:
+def time_to_threshold(metrics_by_seed: MetricsBySeed, threshold: float,
+                      columns: Sequence[str] = ("chunk", WALL_TIME, EPISODES, UPDATES),
+                      ) -> dict[int, dict[str, float | None]]:
     """Per seed, when the greedy success rate first reached `threshold` (>=).
 
-    Returns ``{seed: {"chunk", "wall_time_s" (float, s), "episodes", "updates"}}``
-    (ints but the wall time)
-    read from the first chunk whose `greedy_success_rate` is >= `threshold`
-    (chunks without a greedy evaluation are skipped); all four values are None
-    for a seed that never reached it. Raises ValueError on a missing column.
+    Returns ``{seed: {column: value}}`` for each of `columns` (by default "chunk",
+    "wall_time_s" (float, s), "episodes", "updates"; "env_steps" may be asked too),
+    ints but the wall time, read from the first chunk whose `greedy_success_rate` is
+    >= `threshold` (chunks without a greedy evaluation are skipped); every value is
+    None for a seed that never reached it. Raises ValueError on a missing column.
     """
-    columns = ("chunk", WALL_TIME, EPISODES, UPDATES)
-    kinds = {"chunk": int, WALL_TIME: float, EPISODES: int, UPDATES: int}
+    kinds = {WALL_TIME: float}
     result = {}
     for seed, metrics in metrics_by_seed.items():
         missing = [name for name in (*columns, GREEDY_COLUMN) if name not in metrics]
@@ -177,9 +179,29 @@ def time_to_threshold(metrics_by_seed: MetricsBySeed,
             raise ValueError(f"metrics of seed {seed} lack the column(s) {missing}")
         greedy = np.asarray(metrics[GREEDY_COLUMN], np.float64)
         hits = np.flatnonzero(np.nan_to_num(greedy, nan=-np.inf) >= threshold)
-        result[seed] = {name: kinds[name](metrics[name][hits[0]]) if hits.size else None
-                        for name in columns}
+        result[seed] = {name: kinds.get(name, int)(metrics[name][hits[0]]) if hits.size
+                        else None for name in columns}
     return result
+
+
+def plot_learner_comparison(runs: Mapping[str, MetricsBySeed]) -> Figure:
+    """Greedy success vs env steps (left) and vs wall-clock seconds of training (right),
+    one band per learner (`runs`: learner name -> seed -> metrics columns).
+
+    Each learner's mean across seeds with its min-max band (`seed_band`), lines at 95%
+    and 99%. Needs the columns `env_steps`, `wall_time_s` and `greedy_success_rate`.
+    """
+    fig, axes = _new_figure(1, 2, (11.0, 4.5))
+    for ax, x, label in ((axes[0, 0], ENV_STEPS, "env steps (all env slots)"),
+                         (axes[0, 1], WALL_TIME, "wall-clock seconds of training")):
+        for (name, by_seed), color in zip(runs.items(), LEARNER_COLORS * len(runs), strict=False):
+            _band(ax, by_seed, x, GREEDY_COLUMN, f"{name} ({len(by_seed)} seed(s))", color)
+        for level in SUCCESS_LINES:
+            ax.axhline(level, color="gray", ls="--", lw=0.9)
+        _success_axis(ax, label)
+        ax.legend(loc="lower right", fontsize=8)
+    fig.suptitle("learners on the same task: greedy success on the run's fixed episodes")
+    return fig
 
 
 def plot_layer_stats(metrics: Metrics, network: str, title: str = "") -> Figure:
