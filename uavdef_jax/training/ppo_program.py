@@ -33,12 +33,11 @@ from flax import struct
 
 from uavdef_jax.agents.ppo import PPO, Batch, PPOState, generalised_advantages, make_ppo
 from uavdef_jax.config import Config
-from uavdef_jax.devices import DATA_AXIS, device_mesh
+from uavdef_jax.devices import DATA_AXIS
 from uavdef_jax.env.environment import UAVDefenseEnv
 from uavdef_jax.env.params import EnvParams
 from uavdef_jax.env.state import EnvState
-from uavdef_jax.evaluation.rollouts import play_first_episodes
-from uavdef_jax.training.episodes import ended_episode_sums
+from uavdef_jax.training.episodes import ended_episode_sums, greedy_outcomes
 from uavdef_jax.training.sharding import device_key, device_layout, local_slice
 
 
@@ -123,8 +122,6 @@ class PPOTrainer:
             env_state=env_state, obs=obs,
             episode_return=jnp.zeros((self.num_envs,), jnp.float32),
             key=next_key, iteration=jnp.zeros((), jnp.int32))
-        if self.num_shards == 1:
-            return state
         return device_layout(state, self.num_shards)
 
     def collect(self, state: PPOTrainState, key: jax.Array):
@@ -223,13 +220,9 @@ class PPOTrainer:
 
     def greedy_outcomes(self, actor_params, key: jax.Array, num_episodes: int) -> jax.Array:
         """Outcome codes [num_episodes] of noise-free episodes of the actor (its clipped
-        mean), split over a sharded run's devices when they divide evenly."""
-        def act(_, obs):
-            return self.agent.act(actor_params, obs)
-
-        split = self.num_shards > 1 and num_episodes % self.num_shards == 0
-        mesh = device_mesh(self.num_shards) if split else None
-        return play_first_episodes(self.env, act, self.env_params, key, num_episodes, mesh)[0]
+        mean), split over a sharded run's devices (`episodes.greedy_outcomes`)."""
+        return greedy_outcomes(self.env, lambda obs: self.agent.act(actor_params, obs),
+                               self.env_params, key, num_episodes, self.num_shards)
 
 
 def _per_uav(flags: jax.Array, shape: tuple[int, ...]) -> jax.Array:

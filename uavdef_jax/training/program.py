@@ -47,7 +47,6 @@ from uavdef_jax.devices import DATA_AXIS, device_mesh
 from uavdef_jax.env.environment import UAVDefenseEnv
 from uavdef_jax.env.params import EnvParams
 from uavdef_jax.env.state import EnvState
-from uavdef_jax.evaluation.rollouts import play_first_episodes
 from uavdef_jax.replay import (
     Replay,
     ReplayState,
@@ -56,7 +55,7 @@ from uavdef_jax.replay import (
     make_uniform_replay,
     select_by_priority,
 )
-from uavdef_jax.training.episodes import ended_episode_sums
+from uavdef_jax.training.episodes import ended_episode_sums, greedy_outcomes
 from uavdef_jax.training.neighbours import with_neighbour_context
 from uavdef_jax.training.nstep import Step, n_step_transition, one_step_transition, push
 from uavdef_jax.training.ppo_program import PPOIterationMetrics, PPOTrainer, make_ppo_trainer
@@ -180,8 +179,6 @@ class Trainer:
             window=window,
             noise=noise,
         )
-        if self.num_shards == 1:
-            return state
         return device_layout(state, self.num_shards)
 
     def exploration_sigma(self, iteration: jax.Array) -> jax.Array:
@@ -407,17 +404,10 @@ class Trainer:
         }
 
     def greedy_outcomes(self, actor_params, key: jax.Array, num_episodes: int):
-        """Outcome codes [num_episodes] of noise-free episodes of the actor (one per slot).
-
-        A sharded run splits the episodes over its devices when they divide evenly
-        (the outcomes are those of one device).
-        """
-        def act(_, obs):
-            return self.agent.act(actor_params, obs)
-
-        split = self.num_shards > 1 and num_episodes % self.num_shards == 0
-        mesh = device_mesh(self.num_shards) if split else None
-        return play_first_episodes(self.env, act, self.env_params, key, num_episodes, mesh)[0]
+        """Outcome codes [num_episodes] of noise-free episodes of the actor (one per slot,
+        split over a sharded run's devices: `episodes.greedy_outcomes`)."""
+        return greedy_outcomes(self.env, lambda obs: self.agent.act(actor_params, obs),
+                               self.env_params, key, num_episodes, self.num_shards)
 
     def run_iterations(self, state: TrainState, num_iterations: int,
                        first_iteration: jax.Array | int | None = None):

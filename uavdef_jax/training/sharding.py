@@ -79,7 +79,11 @@ def _split_leading(leaf: jax.Array, num_devices: int, axis: int = 0) -> jax.Arra
 def device_layout(state: Any, num_devices: int) -> Any:
     """A one-device-shaped train state (env leaves [E, ...], a replay buffer of one
     device's capacity) in the device layout: env slots split in order, an empty copy
-    of the buffer per device. The buffer must still be empty (it is copied, not split)."""
+    of the buffer per device. The buffer must still be empty (it is copied, not split).
+    The state itself on one device."""
+    if num_devices == 1:
+        return state
+
     def layout(name, tree):
         if name == "replay":
             return jax.tree.map(

@@ -8,6 +8,7 @@ the Agg canvas; `uavdef_jax.viz.curves.save_figure` writes one to disk.
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Mapping, Sequence
 from typing import Any
 
@@ -194,7 +195,7 @@ def plot_learner_comparison(runs: Mapping[str, MetricsBySeed]) -> Figure:
     fig, axes = _new_figure(1, 2, (11.0, 4.5))
     for ax, x, label in ((axes[0, 0], ENV_STEPS, "env steps (all env slots)"),
                          (axes[0, 1], WALL_TIME, "wall-clock seconds of training")):
-        for (name, by_seed), color in zip(runs.items(), LEARNER_COLORS * len(runs), strict=False):
+        for (name, by_seed), color in zip(runs.items(), itertools.cycle(LEARNER_COLORS)):
             _band(ax, by_seed, x, GREEDY_COLUMN, f"{name} ({len(by_seed)} seed(s))", color)
         for level in SUCCESS_LINES:
             ax.axhline(level, color="gray", ls="--", lw=0.9)
