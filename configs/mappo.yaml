@@ -26,15 +26,15 @@ agent:
   clip_range: 0.2
   entropy_coef: 0.0
   value_coef: 0.5
-  ppo_epochs: 4
-  ppo_minibatches: 16
+  ppo_epochs: 2
+  ppo_minibatches: 32
   log_std_init: -0.5
   reward_scale: 0.01
 train:
   num_envs: 4096
-  total_env_steps: 4480000
+  total_env_steps: 6291456
   steps_per_iteration: 16
-  num_chunks: 20
+  num_chunks: 24
   checkpoint_every_chunks: 10
   keep_checkpoints: 2
   seed: 0

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import json
 from pathlib import Path
 
 import pytest
@@ -21,6 +22,13 @@ def write_metrics(run_dir: Path, rows) -> Path:
         writer.writerow(COLUMNS)
         writer.writerows((chunk, *row) for chunk, row in enumerate(rows, start=1))
     return run_dir
+
+
+def write_evaluation(run_dir: Path, success_rate: float, episodes: int = 10000) -> None:
+    """The fields of an eval.json that the comparison reads."""
+    report = {"num_uavs": 5, "scenario": None, "episodes": episodes,
+              "learned": {"episodes": episodes, "success_rate": success_rate}}
+    (run_dir / "eval.json").write_text(json.dumps(report))
 
 
 @pytest.fixture
@@ -47,8 +55,30 @@ def test_the_table_and_figure_compare_the_learners(runs, capsys):
     # 1M/120 s (mean 1.5M, 160 s); 99% only by seed 0 at 3M, 300 s; 100 us per env step
     # for seed 0 and 120 for seed 1.
     assert table[2] == ("| FAST | 2 | 0.988 | 0.988 | 1.50M (2/2) | 160 s (2/2) | "
-                        "3.00M (1/2) | 300 s (1/2) | 110 |")
-    assert table[3] == "| SLOW | 1 | 0.800 | 0.800 | never | never | never | never | 50 |"
+                        "3.00M (1/2) | 300 s (1/2) | 110 | not evaluated |")
+    assert table[3] == ("| SLOW | 1 | 0.800 | 0.800 | never | never | never | never | 50 "
+                        "| not evaluated |")
+
+
+def test_evaluated_seeds_give_an_iqm_with_its_bootstrap_interval(runs):
+    write_evaluation(runs / "fast" / "seed_0", 0.99)
+    write_evaluation(runs / "fast" / "seed_1", 0.98)
+    write_evaluation(runs / "slow", 0.9)
+    table = learners.learner_table(
+        {name: learners.load_learner_metrics(runs / name) for name in ("fast", "slow")},
+        {name: learners.load_learner_evaluations(runs / name) for name in ("fast", "slow")})
+    # Two seeds: the IQM keeps both (mean 98.5%); resamples of two runs are 98%, 98.5% or
+    # 99% with chances 1/4, 1/2, 1/4, so the 2.5th and 97.5th percentiles are 98% and 99%.
+    assert table.splitlines()[2].endswith("| 98.50% [98.00, 99.00] |")
+    assert table.splitlines()[3].endswith("| 90.00% [90.00, 90.00] |")
+
+
+def test_evaluations_of_different_settings_are_refused(runs, capsys):
+    write_evaluation(runs / "fast" / "seed_0", 0.99)
+    write_evaluation(runs / "fast" / "seed_1", 0.98, episodes=2048)
+    assert learners.main(["--run", f"FAST={runs / 'fast'}", "--out", str(runs / "out")]) == 2
+    assert "evaluate different settings" in capsys.readouterr().err
+    assert not (runs / "out").exists()
 
 
 def test_a_run_that_is_not_name_equals_dir_is_refused(capsys):
