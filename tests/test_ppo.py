@@ -285,8 +285,8 @@ def test_a_data_parallel_ppo_update_equals_the_update_on_the_whole_minibatch(tin
 
 
 def test_two_devices_collect_one_device_s_rollout_and_learn_in_step(tiny_trainer):
-    """The first rollout (before any update) is the same on one and on two devices; both
-    devices then hold the same networks, having taken the same number of steps."""
+    """The first rollout (before any update) is the same on one and on two devices, and
+    the two-device run takes as many gradient steps, with finite losses."""
     runs = {devices: jax.jit(make_train(dataclasses.replace(
         tiny_trainer.config, train=dataclasses.replace(tiny_trainer.config.train,
                                                       num_devices=devices))))(

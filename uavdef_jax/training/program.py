@@ -191,17 +191,7 @@ class Trainer:
     def local_exploration_sigma(self, iteration: jax.Array) -> jax.Array:
         """This device's slice [local_num_envs] of `exploration_sigma` (all of it on one
         device; inside `shard_map` the slots of device d are d * E/D ... (d + 1) * E/D - 1)."""
-        return self.local_slice(self.exploration_sigma(iteration))
-
-    def local_slice(self, per_env: jax.Array) -> jax.Array:
-        """This device's env slots [local_num_envs, ...] of a per-env array [num_envs, ...]
-        (`uavdef_jax.training.sharding.local_slice`)."""
-        return local_slice(per_env, self.num_shards)
-
-    def device_key(self, key: jax.Array) -> jax.Array:
-        """`key` made this device's own, for the draws that must differ between devices:
-        replay samples, staging, TD3 noise (`uavdef_jax.training.sharding.device_key`)."""
-        return device_key(key, self.num_shards)
+        return local_slice(self.exploration_sigma(iteration), self.num_shards)
 
     def progress(self, iteration: jax.Array) -> jax.Array:
         """Fraction of the run's env steps collected before `iteration`, in [0, 1]."""
@@ -237,11 +227,11 @@ class Trainer:
             greedy = self.agent.act(state.agent.actor_params, obs)
             innovation = jax.random.normal(noise_key, (all_envs,) + noise.shape[1:],
                                            noise.dtype)
-            noise = ar1_step(noise, self.local_slice(innovation), correlation)
+            noise = ar1_step(noise, local_slice(innovation, self.num_shards), correlation)
             action = perturb_action(greedy, noise, sigma[:, None], self.agent.action_scale)
             next_obs, env_state, reward, terminated, truncated, info = step(
-                self.local_slice(jax.random.split(step_key, all_envs)), env_state, action,
-                self.env_params)
+                local_slice(jax.random.split(step_key, all_envs), self.num_shards), env_state,
+                action, self.env_params)
             done = terminated | truncated
             new_step = Step(obs=obs, action=action, reward=reward,
                             next_obs=info["final_observation"],
@@ -339,7 +329,7 @@ class Trainer:
         state, transitions, (episodes, returns, lengths, outcomes, sigma) = self.collect(
             state, collect_key, index)
         replay_state = self.store(state.agent, state.replay, transitions,
-                                  self.device_key(store_key))
+                                  device_key(store_key, self.num_shards))
         num_updates = self.config.updates_per_iteration
         zero = jnp.zeros((), jnp.float32)
         since_warmup = index - self.config.warmup_iterations
@@ -348,8 +338,8 @@ class Trainer:
         def learn(operands):
             agent_state, replay_state = operands
             agent_state, replay_state, metrics = self.learn(
-                agent_state, replay_state, self.device_key(learn_key), self.beta(index),
-                self.first_update(index))
+                agent_state, replay_state, device_key(learn_key, self.num_shards),
+                self.beta(index), self.first_update(index))
             return agent_state, replay_state, metrics, jnp.int32(num_updates)
 
         def skip(operands):
