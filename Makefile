@@ -70,9 +70,10 @@ results: $(STAMP)
 	$(PY) -m uavdef_jax.experiments.figures --sweep runs/default-seeds --policy pretrained/default-5uav \
 		--out docs/figures
 
-# Every method on every scenario (docs/leaderboard.md, docs/leaderboard.json and
-# docs/figures/leaderboard.png; docs/protocol.md): hours on a 2-core CPU, each result kept
-# as soon as it exists, so it can be interrupted and called again.
+# Every method (the heuristics, the planner, the DDPG/TD3 learner, IPPO and MAPPO) on every
+# scenario (docs/leaderboard.md, docs/leaderboard.json and docs/figures/leaderboard.png;
+# docs/protocol.md): about 4 hours a learner on a 2-core CPU, each result kept as soon as
+# it exists, so it can be interrupted and called again.
 leaderboard: $(STAMP)
 	$(PY) -m uavdef_jax.experiments.leaderboard
 

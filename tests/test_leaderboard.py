@@ -26,6 +26,11 @@ def test_the_learner_trains_the_default_config_on_each_scenario_with_its_budget(
     assert (big.train.total_env_steps, big.train.num_envs) == \
         leaderboard.LEARNER_BUDGETS["sparse-kill-30uav-v1"]
     assert set(leaderboard.LEARNER_BUDGETS) <= set(SCENARIOS)
+    for method, critic_input in (("ippo", "own"), ("mappo", "team")):
+        ppo = leaderboard.learner_config("hard-3uav-v1", method)
+        assert (ppo.agent.kind, ppo.agent.critic_input) == ("ppo", critic_input)
+        assert ppo.train.total_env_steps == hard.train.total_env_steps  # one budget
+        assert (ppo.env.scenario, ppo.env.num_uavs) == ("hard-3uav-v1", 3)
 
 
 @pytest.mark.parametrize("rates, improving", [
@@ -51,15 +56,20 @@ def _board_args(tmp_path, *extra):
 def test_methods_run_once_are_kept_and_the_board_is_written(tmp_path, monkeypatch, capsys):
     canonical = load_config(ROOT / "configs/paper.yaml",
                             [*canonical_overrides(), "train.total_env_steps=800"])
-    monkeypatch.setattr(leaderboard, "learner_config", lambda scenario: canonical)
+    # Every learner method trains the canonical run; each finds its own run dir finished.
+    monkeypatch.setattr(leaderboard, "learner_config", lambda scenario, method: canonical)
     copy_run(shared_run("seeds"), tmp_path / "runs" / SCENARIO)
-    args = _board_args(tmp_path, "--methods", "intercept", "planner", "learner",
+    copy_run(shared_run("seeds"), tmp_path / "runs" / "ippo" / SCENARIO)
+    args = _board_args(tmp_path, "--methods", "intercept", "planner", "learner", "ippo",
                        "--seeds", "0", "1", "--planner-episodes", "4")
     assert leaderboard.main(args) == 0
-    assert f"{SCENARIO}: learner ..." in capsys.readouterr().out
+    out = capsys.readouterr().out
+    assert f"{SCENARIO}: learner ..." in out and f"{SCENARIO}: ippo ..." in out
     board = json.loads((tmp_path / "board.json").read_text())
     row = board["scenarios"][SCENARIO]
-    assert set(row) == {"intercept", "planner", "learner"}
+    assert set(row) == {"intercept", "planner", "learner", "ippo"}
+    assert row["ippo"]["run_dir"] == str(tmp_path / "runs" / "ippo" / SCENARIO)
+    assert row["ippo"]["config"] == "configs/ppo.yaml"
     assert row["planner"]["privileged"] and row["planner"]["summary"]["episodes"] == 4
     assert row["planner"]["compute"]["env_steps_per_decision"] > 0
     learner = row["learner"]
@@ -68,13 +78,16 @@ def test_methods_run_once_are_kept_and_the_board_is_written(tmp_path, monkeypatc
     assert set(learner["still_improving"]) == {"0", "1"}
     assert row["intercept"]["summary"]["episodes"] == 16
     aggregates = board["summary"]["aggregates"]
-    assert set(aggregates) == {"intercept", "planner", "learner"}
+    assert set(aggregates) == {"intercept", "planner", "learner", "ippo"}
     assert set(board["summary"]["probability_of_improvement"]) == {
-        "learner > intercept", "learner > planner"}
+        "learner > intercept", "learner > planner", "ippo > intercept", "ippo > planner",
+        "ippo > learner"}
+    assert board["summary"]["partial"] == {}
     iqm = aggregates["learner"]["iqm"]
     assert iqm["low"] <= iqm["point"] <= iqm["high"]
     text = (tmp_path / "board.md").read_text()
     assert f"| `{SCENARIO}` |" in text and "not run" in text and "planner (privileged)" in text
+    assert "| IPPO |" in text and "| MAPPO |" in text
     assert "ms per decision" in text
     assert (tmp_path / "board.png").stat().st_size > 10_000
     # A second call finds everything done; other settings run the method again.
@@ -107,19 +120,29 @@ def _result(kind: str, rate: float, per_seed: dict[str, float] | None = None) ->
             "seed_min": min(per_seed.values()), "seed_max": max(per_seed.values())}
 
 
-def test_aggregates_cover_the_scenarios_every_method_has_finished():
+def test_aggregates_cover_the_scenarios_of_the_complete_methods_and_each_partial_one():
     board = {"scenarios": {
         "hard-3uav-v1": {"intercept": _result("heuristic", 0.74),
-                         "learner": _result("learner", 0.875, {"0": 0.87, "1": 0.88})},
-        "lone-1uav-v1": {"intercept": _result("heuristic", 0.26)},
+                         "learner": _result("learner", 0.875, {"0": 0.87, "1": 0.88}),
+                         "ippo": _result("learner", 0.70, {"0": 0.69, "1": 0.71})},
+        "lone-1uav-v1": {"intercept": _result("heuristic", 0.26),
+                         "learner": _result("learner", 0.36, {"0": 0.36, "1": 0.36})},
     }}
     summary = leaderboard.summarize_board(board)
-    assert summary["scenarios_aggregated"] == ["hard-3uav-v1"]
+    assert summary["scenarios_aggregated"] == ["hard-3uav-v1", "lone-1uav-v1"]
+    assert set(summary["aggregates"]) == {"intercept", "learner"}
     assert summary["aggregates"]["learner"]["runs"] == 2
-    assert summary["aggregates"]["learner"]["mean"]["point"] == pytest.approx(0.875)
-    assert summary["aggregates"]["intercept"]["mean"]["point"] == pytest.approx(0.74)
-    # Both seeds beat intercept on the one scenario: P(learner > intercept) = 1.
+    assert summary["aggregates"]["learner"]["mean"]["point"] == pytest.approx(0.6175)
+    assert summary["aggregates"]["intercept"]["mean"]["point"] == pytest.approx(0.50)
+    # Both seeds beat intercept on both scenarios: P(learner > intercept) = 1.
     assert summary["probability_of_improvement"]["learner > intercept"]["point"] == 1.0
-    del board["scenarios"]["hard-3uav-v1"]["learner"]
-    assert leaderboard.summarize_board(board)["scenarios_aggregated"] == [
-        "hard-3uav-v1", "lone-1uav-v1"]
+    # IPPO, on one scenario so far, is summarised beside the others on that one.
+    ippo = summary["partial"]["ippo"]
+    assert ippo["scenarios_aggregated"] == ["hard-3uav-v1"]
+    assert ippo["aggregates"]["learner"]["mean"]["point"] == pytest.approx(0.875)
+    assert ippo["aggregates"]["ippo"]["mean"]["point"] == pytest.approx(0.70)
+    assert ippo["probability_of_improvement"]["ippo > learner"]["point"] == 0.0
+    assert ippo["probability_of_improvement"]["ippo > intercept"]["point"] == 0.0
+    text = "\n".join(leaderboard._aggregate_lines({"summary": summary}))
+    assert "### IPPO on the 1 scenarios it has finished so far" in text
+    assert "P(ippo > learner) = 0.00" in text

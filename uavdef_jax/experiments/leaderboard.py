@@ -1,7 +1,7 @@
 """The leaderboard: every method on every scenario, under one protocol (docs/protocol.md).
 
     python -m uavdef_jax.experiments.leaderboard [--scenarios NAME ...] \
-        [--methods random pursuit intercept planner learner] [--seeds 0 1 2] \
+        [--methods random pursuit intercept planner learner ippo mappo] [--seeds 0 1 2] \
         [--episodes 10000] [--planner-episodes 1000] [--run-root runs/leaderboard] \
         [--out docs/leaderboard.md] [--json docs/leaderboard.json] \
         [--figure docs/figures/leaderboard.png]
@@ -12,10 +12,13 @@ For each scenario of `uavdef_jax.scenarios.SCENARIOS` (or those named), in ladde
   seed 0;
 - the privileged planner (`uavdef_jax.planner`, it reads the true state: a ceiling
   estimate, never a learner) plays the first `--planner-episodes` of them;
-- the default learner (configs/default.yaml on the scenario, with the scenario's budget
-  of `LEARNER_BUDGETS`) trains `--seeds` in one vmapped program into
-  `<run-root>/<scenario>/seed_<s>/`, and each seed's best greedy policy (selected on
-  its own greedy-evaluation episodes) plays the same `--episodes` episodes.
+- each learner of `LEARNER_CONFIGS` (`learner`: the default DDPG/TD3 learner of
+  configs/default.yaml; `ippo` and `mappo`: configs/ppo.yaml and configs/mappo.yaml) trains
+  on the scenario with the scenario's budget of `LEARNER_BUDGETS` (the same for every
+  learner), `--seeds` in one vmapped program into `<run-root>/<scenario>/seed_<s>/` (the
+  default learner) or `<run-root>/<method>/<scenario>/seed_<s>/`, and each seed's best
+  greedy policy (selected on its own greedy-evaluation episodes) plays the same
+  `--episodes` episodes.
 
 Every result is kept in the JSON as soon as it exists, with the settings that made it; a
 later call skips what is done (training resumes where it stopped), so the command can be
@@ -55,12 +58,18 @@ from uavdef_jax.training.metrics import MetricsLog
 COMMAND = "uavdef_jax.experiments.leaderboard"
 HEURISTICS = ("random", "pursuit", "intercept")
 PLANNER, LEARNER = "planner", "learner"
-METHODS = (*HEURISTICS, PLANNER, LEARNER)
-DEFAULT_CONFIG = Path(__file__).resolve().parents[2] / "configs" / "default.yaml"
+CONFIGS_DIR = Path(__file__).resolve().parents[2] / "configs"
+# Each learner method and the config it trains; `learner` is the default DDPG/TD3 learner.
+LEARNER_CONFIGS = {LEARNER: CONFIGS_DIR / "default.yaml", "ippo": CONFIGS_DIR / "ppo.yaml",
+                   "mappo": CONFIGS_DIR / "mappo.yaml"}
+LEARNER_LABELS = {LEARNER: "learner (DDPG/TD3)", "ippo": "IPPO", "mappo": "MAPPO"}
+METHODS = (*HEURISTICS, PLANNER, *LEARNER_CONFIGS)
 EVALUATION_SEED = 0  # every method plays the episodes of this evaluation seed
 
-# The learner's budget per scenario: (train.total_env_steps, train.num_envs); the default
-# config's own (4.48M env steps at 4096 env slots) unless a scenario says otherwise.
+# Every learner's budget per scenario: (train.total_env_steps, train.num_envs); the default
+# config's own (4.48M env steps at 4096 env slots) unless a scenario says otherwise. The
+# PPO learners get the same env steps as the default learner (not their own config's
+# 6.29M), so that the board compares learners at one budget per scenario.
 # - paper-5uav-v1 and fast-enemy-5uav-v1: half of it; the default learner passes 99%
 #   greedy success within its first fifth on the paper's task (README, "Results"); on
 #   fast-enemy-5uav-v1 no seed was still improving at the half budget (docs/tuning.md).
@@ -87,13 +96,15 @@ LEARNER_BUDGETS: dict[str, tuple[int, int]] = {
 IMPROVING_SE = 2.0
 
 
-def learner_config(scenario: str, base: Path = DEFAULT_CONFIG) -> Config:
-    """configs/default.yaml trained on `scenario`, with its `LEARNER_BUDGETS` budget."""
+def learner_config(scenario: str, method: str = LEARNER) -> Config:
+    """The config of learner `method` (`LEARNER_CONFIGS`) trained on `scenario`, with the
+    scenario's `LEARNER_BUDGETS` budget."""
     total_env_steps, num_envs = LEARNER_BUDGETS.get(scenario, DEFAULT_BUDGET)
-    return load_config(base, [f"env.scenario={scenario}",
-                              f"env.num_uavs={SCENARIOS[scenario].num_uavs}",
-                              f"train.total_env_steps={total_env_steps}",
-                              f"train.num_envs={num_envs}"])
+    return load_config(LEARNER_CONFIGS[method],
+                       [f"env.scenario={scenario}",
+                        f"env.num_uavs={SCENARIOS[scenario].num_uavs}",
+                        f"train.total_env_steps={total_env_steps}",
+                        f"train.num_envs={num_envs}"])
 
 
 def greedy_curve(rows: Sequence[dict[str, str]]) -> list[tuple[int, float]]:
@@ -128,12 +139,18 @@ def _planner(scenario: str, episodes: int) -> dict[str, Any]:
             "planner": summary["planner"], "compute": summary["compute"], "summary": summary}
 
 
-def _learner(scenario: str, episodes: int, seeds: Sequence[int], run_root: Path,
-             progress: bool) -> dict[str, Any]:
+def learner_run_dir(run_root: Path, method: str, scenario: str) -> Path:
+    """Where learner `method` trains on `scenario`: the default learner's runs keep the
+    board's first layout, `<run_root>/<scenario>`; the others `<run_root>/<method>/<scenario>`."""
+    return run_root / scenario if method == LEARNER else run_root / method / scenario
+
+
+def _learner(method: str, scenario: str, episodes: int, seeds: Sequence[int],
+             run_root: Path, progress: bool) -> dict[str, Any]:
     from uavdef_jax.training.runner import run_training
 
-    config = learner_config(scenario)
-    run_dir = run_root / scenario
+    config = learner_config(scenario, method)
+    run_dir = learner_run_dir(run_root, method, scenario)
     start = time.perf_counter()
     run_training(config, run_dir, resume=run_dir.exists(), progress=progress,
                  seeds=list(seeds))
@@ -146,6 +163,7 @@ def _learner(scenario: str, episodes: int, seeds: Sequence[int], run_root: Path,
     curves = {s: greedy_curve(seed_rows) for s, seed_rows in rows.items()}
     return {
         "kind": "learner", "episodes": episodes, "seeds": list(seeds),
+        "config": LEARNER_CONFIGS[method].relative_to(CONFIGS_DIR.parent).as_posix(),
         "run_dir": str(run_dir),
         "train_seconds_this_call": train_seconds,
         # the last row's wall clock counts every call that trained the run
@@ -165,8 +183,8 @@ def settings_of(method: str, scenario: str, args: argparse.Namespace) -> dict[st
     """What a method's kept result must have been computed with to be reused."""
     if method == PLANNER:
         return {"episodes": args.planner_episodes}
-    if method == LEARNER:
-        train = learner_config(scenario).train
+    if method in LEARNER_CONFIGS:
+        train = learner_config(scenario, method).train
         return {"episodes": args.episodes, "seeds": list(args.seeds),
                 "budget": {"total_env_steps": train.total_env_steps,
                            "num_envs": train.num_envs}}
@@ -181,7 +199,8 @@ def run_method(method: str, scenario: str, args: argparse.Namespace) -> dict[str
     elif method == PLANNER:
         result = _planner(scenario, args.planner_episodes)
     else:
-        result = _learner(scenario, args.episodes, args.seeds, args.run_root, args.progress)
+        result = _learner(method, scenario, args.episodes, args.seeds, args.run_root,
+                          args.progress)
     result["seconds_this_call"] = time.perf_counter() - start
     return result
 
@@ -191,36 +210,58 @@ def _success(result: dict[str, Any] | None) -> float | None:
 
 
 def scores_matrix(board: dict[str, Any], method: str, scenarios: Sequence[str]):
-    """`[runs, scenarios]` success rates of `method` (runs: the learner's seeds, else the
+    """`[runs, scenarios]` success rates of `method` (runs: a learner's seeds, else the
     one evaluation), or None unless it has a result on every scenario."""
     results = [board["scenarios"].get(s, {}).get(method) for s in scenarios]
     if not scenarios or any(r is None for r in results):
         return None
-    if method == LEARNER:
+    if method in LEARNER_CONFIGS:
         seeds = sorted(set.intersection(*(set(r["per_seed"]) for r in results)))
         return [[r["per_seed"][seed]["success_rate"] for r in results] for seed in seeds]
     return [[_success(r) for r in results]]
 
 
-def summarize_board(board: dict[str, Any]) -> dict[str, Any]:
-    """Aggregates (`evaluation.protocol`) over the scenarios where every method that has
-    any result has one: while the learner trains scenario by scenario, its scenarios."""
-    rows = board["scenarios"]
-    methods = [m for m in METHODS if any(m in row for row in rows.values())]
-    scenarios = [s for s in SCENARIOS if s in rows and all(m in rows[s] for m in methods)]
-    out: dict[str, Any] = {"aggregates": {}, "probability_of_improvement": {},
-                           "scenarios_aggregated": scenarios}
+def finished_scenarios(board: dict[str, Any], method: str) -> list[str]:
+    """The scenarios (in ladder order) where `method` has a result."""
+    return [s for s in SCENARIOS if method in board["scenarios"].get(s, {})]
+
+
+def summarize_methods(board: dict[str, Any], methods: Sequence[str],
+                      scenarios: Sequence[str]) -> dict[str, Any]:
+    """Aggregates (`evaluation.protocol`) of `methods` over `scenarios`, and each learner's
+    probability of improvement over intercept, the planner and (a PPO learner) the
+    default learner."""
+    out: dict[str, Any] = {"scenarios_aggregated": list(scenarios), "aggregates": {},
+                           "probability_of_improvement": {}}
     matrices = {m: scores_matrix(board, m, scenarios) for m in methods}
     for method, scores in matrices.items():
         if scores is not None:
             out["aggregates"][method] = {"runs": len(scores), **aggregate(scores)}
-    if matrices.get(LEARNER) is not None:
-        for other in ("intercept", PLANNER):
-            if matrices.get(other) is not None:
-                point, low, high = probability_of_improvement_ci(matrices[LEARNER],
-                                                                 matrices[other])
-                out["probability_of_improvement"][f"learner > {other}"] = {
-                    "point": point, "low": low, "high": high}
+    for method in (m for m in methods if m in LEARNER_CONFIGS and matrices[m] is not None):
+        others = ("intercept", PLANNER) + ((LEARNER,) if method != LEARNER else ())
+        for other in (o for o in others if matrices.get(o) is not None):
+            point, low, high = probability_of_improvement_ci(matrices[method],
+                                                             matrices[other])
+            out["probability_of_improvement"][f"{method} > {other}"] = {
+                "point": point, "low": low, "high": high}
+    return out
+
+
+def summarize_board(board: dict[str, Any]) -> dict[str, Any]:
+    """Aggregates over the scenarios that every complete method (one with results on the
+    most scenarios) has finished; and, for each method on fewer (a learner still training
+    the ladder scenario by scenario), the same over the scenarios it has finished, beside
+    the complete methods on those scenarios."""
+    finished = {m: finished_scenarios(board, m) for m in METHODS}
+    finished = {m: done for m, done in finished.items() if done}
+    most = max((len(done) for done in finished.values()), default=0)
+    complete = [m for m, done in finished.items() if len(done) == most]
+    common = [s for s in SCENARIOS if all(s in finished[m] for m in complete)]
+    out = summarize_methods(board, complete, common)
+    out["partial"] = {
+        method: summarize_methods(board, [*complete, method],
+                                  [s for s in done if s in common])
+        for method, done in finished.items() if method not in complete}
     return out
 
 
@@ -247,16 +288,18 @@ def format_board(board: dict[str, Any]) -> str:
         "Written by `python -m uavdef_jax.experiments.leaderboard` (`make leaderboard`); do "
         "not edit by hand. The protocol is `docs/protocol.md`; the scenarios "
         "`docs/scenarios.md`. Every method plays the episodes of evaluation seed "
-        f"{EVALUATION_SEED}: the heuristics and the learner's seeds {board['episodes']} of "
-        f"them, the planner the first {board['planner_episodes']}. Success with its 95% "
-        "Wilson interval (the learner's pooled over its seeds, with the range of its "
-        "seeds). **The planner is privileged**: it reads the true state and plans with the "
-        "env's own step, so it estimates what a scenario allows (a lower bound of its "
-        "ceiling); it is no learner and teaches none.",
+        f"{EVALUATION_SEED}: the heuristics and each learner's seeds {board['episodes']} "
+        f"of them, the planner the first {board['planner_episodes']}. Success with its 95% "
+        "Wilson interval (a learner's pooled over its seeds, with the range of its "
+        "seeds). The learners (the default DDPG/TD3 learner, IPPO and MAPPO) train on the "
+        "same budget per scenario (the last table). **The planner is privileged**: it reads "
+        "the true state and plans with the env's own step, so it estimates what a scenario "
+        "allows (a lower bound of its ceiling); it is no learner and teaches none.",
         "",
-        "| scenario | random | pursuit | intercept | planner (privileged) | learner | "
-        "learner - best heuristic (points) | learner - planner (points) |",
-        "|---|---|---|---|---|---|---|---|",
+        "| scenario | random | pursuit | intercept | planner (privileged) | "
+        + " | ".join(LEARNER_LABELS[m] for m in LEARNER_CONFIGS)
+        + " | best learner - best heuristic (points) | best learner - planner (points) |",
+        "|---|" + "---|" * (len(METHODS) + 2),
     ]
     for name in SCENARIOS:
         row = board["scenarios"].get(name)
@@ -264,8 +307,8 @@ def format_board(board: dict[str, Any]) -> str:
             continue
         best = max((s for s in (_success(row.get(h)) for h in HEURISTICS) if s is not None),
                    default=None)
-        learner = row.get(LEARNER)
-        learned = None if learner is None else learner["mean_success"]
+        learned = max((row[m]["mean_success"] for m in LEARNER_CONFIGS if m in row),
+                      default=None)
         lines.append(f"| `{name}` | " + " | ".join(_cell(row.get(m)) for m in METHODS)
                      + f" | {_gap(learned, best)} | {_gap(learned, _success(row.get(PLANNER)))} |")
     lines += _guidance_lines(board) + _aggregate_lines(board) + _budget_lines(board)
@@ -288,15 +331,27 @@ def _guidance_lines(board: dict[str, Any]) -> list[str]:
 def _aggregate_lines(board: dict[str, Any]) -> list[str]:
     summary = board.get("summary", {})
     lines = ["", "## Across scenarios", "",
-             f"Over the scenarios where every method has a result "
-             f"({summary.get('scenarios_aggregated', [])}); 95% stratified bootstrap intervals "
-             "(`uavdef_jax.evaluation.protocol`). A method's runs are the learner's seeds, "
-             "or the one evaluation of a deterministic method.", "",
-             "| method | mean | IQM | optimality gap |", "|---|---|---|---|"]
+             f"Over the scenarios where every method with results on the most scenarios has "
+             f"one ({summary.get('scenarios_aggregated', [])}); 95% stratified bootstrap "
+             "intervals (`uavdef_jax.evaluation.protocol`). A method's runs are a learner's "
+             "seeds, or the one evaluation of a deterministic method."]
+    lines += _summary_lines(summary)
+    for method, partial in summary.get("partial", {}).items():
+        scenarios = partial["scenarios_aggregated"]
+        lines += ["", f"### {LEARNER_LABELS.get(method, method)} on the {len(scenarios)} "
+                      f"scenarios it has finished so far", "",
+                  f"Beside the other methods on the same scenarios ({scenarios})."]
+        lines += _summary_lines(partial)
+    return lines
+
+
+def _summary_lines(summary: dict[str, Any]) -> list[str]:
+    """The table of a `summarize_methods` result and its probabilities of improvement."""
+    lines = ["", "| method | mean | IQM | optimality gap |", "|---|---|---|---|"]
     for method, stats in summary.get("aggregates", {}).items():
         cells = [_aggregate_cell(stats[k], stats["runs"])
                  for k in ("mean", "iqm", "optimality_gap")]
-        lines.append(f"| {method} | " + " | ".join(cells) + " |")
+        lines.append(f"| {LEARNER_LABELS.get(method, method)} | " + " | ".join(cells) + " |")
     for pair, value in summary.get("probability_of_improvement", {}).items():
         lines.append(f"\nP({pair}) = {value['point']:.2f} [{value['low']:.2f}, "
                      f"{value['high']:.2f}]")
@@ -334,7 +389,7 @@ def _budget_lines(board: dict[str, Any]) -> list[str]:
                 compute = result["compute"]
                 budget = (f"{compute['env_steps_per_decision']:,.0f} env steps and "
                           f"{1e3 * compute['seconds_per_decision']:.1f} ms per decision")
-            if method == LEARNER:
+            if method in LEARNER_CONFIGS:
                 b = result["budget"]
                 budget = f"{b['total_env_steps']:,} env steps, {b['num_envs']} env slots"
                 improving = ", ".join(f"seed {s}: {v['improving']}"
@@ -345,7 +400,7 @@ def _budget_lines(board: dict[str, Any]) -> list[str]:
 
 
 def plot_board(board: dict[str, Any], path: Path) -> None:
-    """Each method's success (95% interval; the learner: its seeds' range) per scenario,
+    """Each method's success (95% interval; a learner: its seeds' range) per scenario,
     the scenarios from the easiest to the hardest for the intercept heuristic."""
     import matplotlib
 
@@ -362,13 +417,14 @@ def plot_board(board: dict[str, Any], path: Path) -> None:
             if result is None:
                 continue
             y = result.get("mean_success", _success(result))
-            lo, hi = ((result["seed_min"], result["seed_max"]) if method == LEARNER
+            lo, hi = ((result["seed_min"], result["seed_max"]) if method in LEARNER_CONFIGS
                       else result["summary"]["success_ci95"])
-            xs.append(x + (offset - 2) * 0.12)
+            xs.append(x + (offset - (len(METHODS) - 1) / 2) * 0.1)
             ys.append(y)
             low.append(max(y - lo, 0.0))
             high.append(max(hi - y, 0.0))
-        label = f"{method} (privileged)" if method == PLANNER else method
+        label = (f"{method} (privileged)" if method == PLANNER
+                 else LEARNER_LABELS.get(method, method))
         axes.errorbar(xs, ys, yerr=[low, high], fmt="o", capsize=3, label=label)
     axes.set_xticks(range(len(rows)), [name for name, _ in rows], rotation=30, ha="right")
     axes.set_ylabel("success rate")
@@ -376,7 +432,7 @@ def plot_board(board: dict[str, Any], path: Path) -> None:
     axes.grid(axis="y", alpha=0.3)
     axes.legend(fontsize=8, loc="lower left")
     axes.set_title("uavdef_jax leaderboard: scenarios from the easiest to the hardest for "
-                   "intercept\nbars: 95% Wilson intervals; the learner's: the range of its seeds",
+                   "intercept\nbars: 95% Wilson intervals; a learner's: the range of its seeds",
                    fontsize=10)
     figure.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -391,7 +447,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                         help=f"scenarios, of {list(SCENARIOS)} (default: all)")
     parser.add_argument("--methods", nargs="+", choices=METHODS, default=list(METHODS))
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2],
-                        help="the learner's training seeds (default: 0 1 2)")
+                        help="each learner's training seeds (default: 0 1 2)")
     parser.add_argument("--episodes", type=positive_int, default=10000)
     parser.add_argument("--planner-episodes", type=positive_int, default=1000)
     parser.add_argument("--run-root", type=Path, default=Path("runs/leaderboard"))
