@@ -252,8 +252,7 @@ def summarize_board(board: dict[str, Any]) -> dict[str, Any]:
     most scenarios) has finished; and, for each method on fewer (a learner still training
     the ladder scenario by scenario), the same over the scenarios it has finished, beside
     the complete methods on those scenarios."""
-    finished = {m: finished_scenarios(board, m) for m in METHODS}
-    finished = {m: done for m, done in finished.items() if done}
+    finished = {m: done for m in METHODS if (done := finished_scenarios(board, m))}
     most = max((len(done) for done in finished.values()), default=0)
     complete = [m for m, done in finished.items() if len(done) == most]
     common = [s for s in SCENARIOS if all(s in finished[m] for m in complete)]
