@@ -34,7 +34,14 @@ from uavdef_jax.config import AgentConfig, ConfigError, load_config
 from uavdef_jax.devices import DATA_AXIS, device_mesh
 from uavdef_jax.training import make_train
 from uavdef_jax.training.ppo_program import make_ppo_trainer
-from uavdef_jax.training.traced import TRACEABLE_FIELDS, field_value, stacked_values, with_values
+from uavdef_jax.training.runner import Member, initial_state, run_members
+from uavdef_jax.training.traced import (
+    TRACEABLE_FIELDS,
+    Hyperparameters,
+    field_value,
+    stacked_values,
+    with_values,
+)
 
 ROOT = Path(__file__).resolve().parents[1]
 SCALE = (2.0, 1.0)
@@ -259,6 +266,20 @@ def test_ppo_s_traced_fields_vary_inside_one_program(tiny_trainer):
     np.testing.assert_allclose(states.agent.params["log_std"][:, 0], [-0.5, 0.0], atol=0.1)
     entropy = np.asarray(metrics.entropy_sum)
     assert np.isfinite(entropy).all() and entropy[1, 0] > entropy[0, 0]
+
+
+def test_each_member_of_a_sweep_starts_from_its_own_initial_log_std(tiny_trainer, tmp_path):
+    """The runner builds a member's fresh state from its own traced values, not from the
+    first member's config (a sweep over agent.log_std_init once started every member at
+    the first one's)."""
+    config = tiny_trainer.config
+    members = [Member(dataclasses.replace(config, agent=dataclasses.replace(
+        config.agent, log_std_init=value)), tmp_path / str(value)) for value in (-0.5, -1.5)]
+    state = run_members(members, progress=False).state
+    np.testing.assert_allclose(state.agent.params["log_std"][:, 0], [-0.5, -1.5], atol=0.1)
+    own = Hyperparameters({"agent.log_std_init": np.float32(-1.25)})
+    np.testing.assert_array_equal(initial_state(tiny_trainer, 0, own).agent.params["log_std"],
+                                  [-1.25, -1.25])
 
 
 def test_a_data_parallel_ppo_update_equals_the_update_on_the_whole_minibatch(tiny_trainer):

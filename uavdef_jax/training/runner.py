@@ -251,9 +251,9 @@ def program_config(config: Config) -> Config:
 def _compiled_init(config: Config):
     trainer = make_trainer(config)
 
-    def init(key):
+    def init(values, key):
         TRACE_COUNTS["init"] += 1
-        return trainer.init(key)
+        return make_trainer(with_values(config, values)).init(key)
 
     if trainer.num_shards == 1:  # committed, as a restored checkpoint is: one executable
         return jax.jit(init, out_shardings=SingleDeviceSharding(jax.devices()[0]))
@@ -262,10 +262,17 @@ def _compiled_init(config: Config):
     return jax.jit(init, out_shardings=shardings)
 
 
-def initial_state(trainer: Trainer, seed: int) -> TrainState:
+def initial_state(trainer: Trainer, seed: int,
+                  values: Hyperparameters | None = None) -> TrainState:
     """`trainer.init` of `seed`, computed on (and sharded over) the run's devices
-    (compiled once per `program_config`)."""
-    return _compiled_init(program_config(trainer.config))(jax.random.key(seed))
+    (compiled once per `program_config` and set of traced fields).
+
+    `values` holds one member's scalars of the traced fields, for a member of a
+    sweep or population whose config differs from `trainer.config` there (the
+    initial log std of PPO is one: each member starts from its own).
+    """
+    return _compiled_init(program_config(trainer.config))(values or Hyperparameters(),
+                                                          jax.random.key(seed))
 
 
 def _stack_members(trainer: Trainer, states: Sequence[TrainState]) -> TrainState:
@@ -363,9 +370,11 @@ def _truncate_logs(logs: Sequence[MetricsLog], chunks: int) -> None:
                                 f"--resume)") from None
 
 
-def _start_member(trainer: Trainer, member: Member, chunk: int | None) -> TrainState:
-    """One member's state: fresh, or restored from its checkpoint of `chunk`."""
-    state = initial_state(trainer, member.config.train.seed)
+def _start_member(trainer: Trainer, member: Member, chunk: int | None,
+                  values: Hyperparameters) -> TrainState:
+    """One member's state: fresh (from its own `values` of the traced fields), or
+    restored from its checkpoint of `chunk`."""
+    state = initial_state(trainer, member.config.train.seed, values)
     if chunk is None:
         return state
     return ckpt.restore_state(ckpt.checkpoint_path(member.run_dir, chunk), state)
@@ -734,7 +743,9 @@ def run_members(members: Sequence[Member], resume: bool = False, progress: bool 
     best = [float(meta["best_greedy_success"]) for meta in metas]
     if resume and is_writer():
         _truncate_logs(logs, chunks_done)
-    states = [_start_member(trainer, member, chunk) for member in members]
+    states = [_start_member(trainer, member, chunk,
+                            _unstack(values, index) if batched else values)
+              for index, member in enumerate(members)]
     _barrier("run started")
     state = _stack_members(trainer, states) if batched else states[0]
     run_chunk = chunk_runner(config, swept, batched)
