@@ -7,6 +7,8 @@ config) and prints a summary. `--resume` continues an interrupted run.
 `--sweep configs/sweeps/<name>.yaml` trains a sweep's variants x seeds instead,
 as few compiled programs as possible (`uavdef_jax.experiments.sweep`), into
 `--run-dir` (default runs/<name>), then ranks the variants in summary.csv.
+`--pbt configs/pbt/<name>.yaml` trains populations with population-based
+training (`uavdef_jax.experiments.pbt`), then names each one's best member.
 """
 
 from __future__ import annotations
@@ -32,6 +34,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--sweep", type=Path,
                         help="a sweep file (configs/sweeps/*.yaml): train its variants x "
                              "seeds, then rank them (--seeds replaces its seeds)")
+    parser.add_argument("--pbt", type=Path,
+                        help="a PBT file (configs/pbt/*.yaml): train its populations with "
+                             "population-based training (--seeds replaces its seeds)")
     parser.add_argument("--num-envs", type=int, help="episodes simulated in parallel")
     parser.add_argument("--total-env-steps", type=int, help="env steps over all env slots")
     seeds = parser.add_mutually_exclusive_group()
@@ -90,6 +95,10 @@ def _devices_override(args: argparse.Namespace, overrides: list[str]) -> list[st
             from uavdef_jax.experiments.sweep import load_sweep
 
             configs = [v.config for v in load_sweep(args.sweep, overrides).variants]
+        elif args.pbt is not None:
+            from uavdef_jax.experiments.pbt import load_pbt
+
+            configs = [load_pbt(args.pbt, overrides).initial[0][0]]
         else:
             configs = [load_config(args.config or DEFAULT_CONFIG, overrides)]
     return [f"train.num_devices={largest_device_count(configs, len(jax.devices()))}"]
@@ -141,6 +150,29 @@ def _run_sweep(args: argparse.Namespace, overrides: list[str]) -> int:
     return 0
 
 
+def _run_pbt(args: argparse.Namespace, overrides: list[str]) -> int:
+    from uavdef_jax.config import ConfigError
+    from uavdef_jax.devices import DeviceError
+    from uavdef_jax.experiments.pbt import format_summary, load_pbt, summarize_pbt, train_pbt
+    from uavdef_jax.rundir import RunDirError
+    from uavdef_jax.training.checkpoint import CheckpointError
+
+    try:
+        spec = load_pbt(args.pbt, overrides, seeds=args.seeds)
+        out = args.run_dir or Path("runs") / spec.name
+        start = time.perf_counter()
+        trained = train_pbt(spec, out, resume=args.resume, progress=not args.no_progress)
+        train_s = time.perf_counter() - start
+        rows = summarize_pbt(spec, out)
+    except (ConfigError, CheckpointError, RunDirError, DeviceError) as error:
+        return cli.report_error(COMMAND, error)
+    print(f"pbt: {trained['members']} members of {len(spec.seeds)} population(s) in one "
+          f"program, {train_s:.0f} s")
+    print(format_summary(rows))
+    print(f"pbt dir: {out} (pbt.csv, pbt.png, summary.json; {_disk_use(out)})")
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run the CLI: 0 on success, 2 (with the reason on stderr) on a bad config or run dir."""
     args = parse_args(argv)
@@ -164,6 +196,8 @@ def main(argv: list[str] | None = None) -> int:
         overrides += _devices_override(args, overrides)
     except ConfigError as error:
         return cli.report_error(COMMAND, error)
+    if args.sweep is not None and args.pbt is not None:
+        return cli.report_error(COMMAND, "give --sweep or --pbt, not both")
     if args.sweep is not None:
         if args.config is not None or args.seed is not None:
             return cli.report_error(COMMAND, "--sweep takes its base config and seeds from the "
@@ -174,6 +208,15 @@ def main(argv: list[str] | None = None) -> int:
                                     "sweep on one host (its members and --devices share that "
                                     "host's devices)")
         return _run_sweep(args, overrides)
+    if args.pbt is not None:
+        if args.config is not None or args.seed is not None:
+            return cli.report_error(COMMAND, "--pbt takes its base config and seeds from the "
+                                    "PBT file; drop --config and --seed (--seeds replaces "
+                                    "the file's seeds)")
+        if args.distributed:
+            return cli.report_error(COMMAND, "--pbt does not run --distributed yet; train the "
+                                    "populations on one host")
+        return _run_pbt(args, overrides)
     config_path = args.config or DEFAULT_CONFIG
     try:
         config = _load_config_reporting_warnings(config_path, overrides)

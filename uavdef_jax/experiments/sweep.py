@@ -189,35 +189,49 @@ def _grid_points(grid: Any, seeds: int) -> list[tuple[str, list[str], str]]:
     return points
 
 
-def _bounds(name: str, kind: str, args: list) -> tuple[float, float]:
-    """The [low, high] of a `uniform` or `log_uniform` draw: finite float32 numbers, low <
-    high (numbers as a config's float fields take them: "5e-2" is 0.05)."""
+def distribution_bounds(name: str, kind: str, args: list, where: str = "random.space"
+                        ) -> tuple[float, float]:
+    """The [low, high] of a `uniform` or `log_uniform` distribution: finite float32
+    numbers, low < high, and low > 0 for `log_uniform` (numbers as a config's float
+    fields take them: "5e-2" is 0.05); errors name `<where>.<name>`."""
     numbers = [parse_number(a) for a in args] if len(args) == 2 else []
     if (len(numbers) != 2 or None in numbers
             or any(float32_problem(number) for number in numbers)
             or not numbers[0] < numbers[1]):
-        raise SweepError(f"random.space.{name}.{kind}={short_repr(args)} is invalid: expected "
+        raise SweepError(f"{where}.{name}.{kind}={short_repr(args)} is invalid: expected "
                          f"[low, high], finite numbers with low < high")
+    if kind == "log_uniform" and numbers[0] <= 0:
+        raise SweepError(f"{where}.{name}.log_uniform={short_repr(args)} is invalid: "
+                         f"the bounds must be > 0")
     return float(numbers[0]), float(numbers[1])
 
 
-def _draw(rng: np.random.Generator, name: str, spec: Any) -> Any:
+def distribution(name: str, spec: Any, where: str = "random.space") -> tuple[str, list]:
+    """The kind (`DISTRIBUTIONS`) and arguments of one entry of a space,
+    ``{uniform: [low, high]}``, ``{log_uniform: [low, high]}`` or ``{choice: [values]}``;
+    errors name `<where>.<name>`."""
     if not isinstance(spec, Mapping) or len(spec) != 1 or next(iter(spec)) not in DISTRIBUTIONS:
-        raise SweepError(f"random.space.{name}={short_repr(spec)} is invalid: expected one of "
+        raise SweepError(f"{where}.{name}={short_repr(spec)} is invalid: expected one of "
                          f"{{uniform: [low, high]}}, {{log_uniform: [low, high]}} or "
                          f"{{choice: [values]}}")
     kind, args = next(iter(spec.items()))
     if not isinstance(args, list) or not args:
-        raise SweepError(f"random.space.{name}.{kind}={short_repr(args)} is invalid: "
+        raise SweepError(f"{where}.{name}.{kind}={short_repr(args)} is invalid: "
                          f"expected a list")
+    if kind != "choice":
+        distribution_bounds(name, kind, args, where)
+    return kind, args
+
+
+def draw_value(rng: np.random.Generator, name: str, spec: Any, where: str = "random.space"
+               ) -> Any:
+    """One draw of the space entry `spec` of field `name` (see `distribution`)."""
+    kind, args = distribution(name, spec, where)
     if kind == "choice":
         return args[int(rng.integers(len(args)))]
-    low, high = _bounds(name, kind, args)
+    low, high = distribution_bounds(name, kind, args, where)
     if kind == "uniform":
         return float(rng.uniform(low, high))
-    if low <= 0:
-        raise SweepError(f"random.space.{name}.log_uniform={short_repr(args)} is invalid: "
-                         f"the bounds must be > 0")
     return float(math.exp(rng.uniform(math.log(low), math.log(high))))
 
 
@@ -239,7 +253,7 @@ def _random_points(random: Any, seeds: int) -> list[tuple[str, list[str], str]]:
         raise SweepError(str(error)) from None
     width = len(str(samples - 1))
     return [(f"sample_{index:0{width}d}",
-             [_override(name, _draw(rng, name, spec)) for name, spec in space.items()], "")
+             [_override(name, draw_value(rng, name, spec)) for name, spec in space.items()], "")
             for index in range(samples)]
 
 

@@ -117,11 +117,19 @@ def format_bytes(num_bytes: float) -> str:
 def checkpoint_bytes(trainer: Trainer) -> tuple[int, int]:
     """Upper bounds in bytes of one checkpoint (the whole `TrainState` with the replay
     buffer, and the policy) and of one best policy of `trainer`'s runs."""
-    return _checkpoint_bytes(program_config(trainer.config))
+    state, policy = _saved_bytes(program_config(trainer.config))
+    policy_bytes = int(COMPRESSION_SLACK * policy) + METADATA_BYTES
+    return int(COMPRESSION_SLACK * state) + policy_bytes, policy_bytes
+
+
+def train_state_bytes(trainer: Trainer) -> int:
+    """Bytes of one member's `TrainState` in memory (the replay buffer included)."""
+    return _saved_bytes(program_config(trainer.config))[0]
 
 
 @functools.lru_cache(maxsize=PROGRAM_CACHE_SIZE)
-def _checkpoint_bytes(config: Config) -> tuple[int, int]:
+def _saved_bytes(config: Config) -> tuple[int, int]:
+    """Bytes of the arrays a checkpoint saves: the train state and the policy."""
     trainer = make_trainer(config)
 
     def saved_arrays(key):
@@ -130,8 +138,7 @@ def _checkpoint_bytes(config: Config) -> tuple[int, int]:
             trainer.agent.policy_params(state.agent)
 
     state, policy = jax.eval_shape(saved_arrays, jax.random.key(0))
-    policy_bytes = int(COMPRESSION_SLACK * ckpt.tree_nbytes(policy)) + METADATA_BYTES
-    return int(COMPRESSION_SLACK * ckpt.tree_nbytes(state)) + policy_bytes, policy_bytes
+    return ckpt.tree_nbytes(state), ckpt.tree_nbytes(policy)
 
 
 def _existing_ancestor(path: Path) -> Path:
@@ -213,10 +220,19 @@ def _stopped_hint(members: Sequence[Member]) -> str:
 
 @dataclasses.dataclass(frozen=True)
 class Member:
-    """One member of a vmapped program: its config (seed and traced values) and run dir."""
+    """One member of a vmapped program: its config (seed and traced values), its run dir
+    and the seed of its greedy evaluation episodes (None: its own seed; the members of
+    a population share one, so that their greedy success ranks them on the same
+    episodes)."""
 
     config: Config
     run_dir: Path
+    selection_seed: int | None = None
+
+    @property
+    def greedy_seed(self) -> int:
+        """The seed of the member's greedy evaluation episodes (`greedy_eval_key`)."""
+        return self.config.train.seed if self.selection_seed is None else self.selection_seed
 
 
 def _members(config: Config, run_dir: Path, seeds: Sequence[int] | None) -> list[Member]:
@@ -284,7 +300,7 @@ def _stack_members(trainer: Trainer, states: Sequence[TrainState]) -> TrainState
     return jax.jit(_stack, out_shardings=shardings)(states)
 
 
-def _resume_chunk(members: list[Member]) -> int | None:
+def resume_chunk(members: list[Member]) -> int | None:
     """The newest chunk that every member holds a complete checkpoint of.
 
     None when no member holds one: a run killed before its first checkpoint starts
@@ -338,7 +354,7 @@ def _resume_metas(members: list[Member], logs: list[MetricsLog]) -> tuple[int | 
     """The chunk a resume continues from (None: from the start) and every member's
     checkpoint meta, checked before anything is written: the checkpoints cover what
     metrics.csv records, and each meta is complete and of the members' config."""
-    chunk = _resume_chunk(members)
+    chunk = resume_chunk(members)
     rows = [len(log.rows()) for log in logs]
     for member, count in zip(members, rows, strict=True):
         _check_checkpoints_cover(member, count)
@@ -471,12 +487,14 @@ def _checked_members(members: Sequence[Member], batched: bool) -> list[Member]:
     return members
 
 
-def _traced_values(members: Sequence[Member], batched: bool
+def _traced_values(members: Sequence[Member], batched: bool,
+                   traced: Sequence[str] | None = None
                    ) -> tuple[tuple[str, ...], Hyperparameters]:
-    """The fields in which the members differ, and their values: [num_members] each with
-    `batched`, the single member's scalars without."""
+    """The traced fields (`traced`, default those in which the members differ) and the
+    members' values of them: [num_members] each with `batched`, the single member's
+    scalars without."""
     configs = [member.config for member in members]
-    swept = swept_fields(configs)
+    swept = swept_fields(configs) if traced is None else tuple(traced)
     values = stacked_values(configs, swept)
     return swept, (values if batched else _unstack(values, 0))
 
@@ -522,7 +540,7 @@ def _greedy_evaluator(trainer: Trainer, members: Sequence[Member], batched: bool
                       ) -> Callable[[TrainState], np.ndarray]:
     """`rates(state)`: the greedy success rate of every member's policy [num_members],
     over the member's fixed greedy episodes (NaN when the config runs none)."""
-    keys = [greedy_eval_key(member.config.train.seed) for member in members]
+    keys = [greedy_eval_key(member.greedy_seed) for member in members]
     key = _stack(keys) if batched else keys[0]
     if not trainer.config.train.greedy_eval_episodes:
         return lambda state: np.full(len(members), np.nan)
@@ -695,6 +713,21 @@ def _save_checkpoints(trainer: Trainer, members: list[Member], state: TrainState
         ckpt.prune_checkpoints(member.run_dir, member.config.train.keep_checkpoints)
 
 
+BetweenChunks = Callable[[int, TrainState, Hyperparameters, list[Member], np.ndarray],
+                         tuple[TrainState, Hyperparameters, list[Member]]]
+
+
+def _between_chunks(hook: BetweenChunks, chunk: int, state: TrainState,
+                    values: Hyperparameters, members: list[Member], greedy: np.ndarray
+                    ) -> tuple[TrainState, Hyperparameters, list[Member]]:
+    """`hook`'s new state, values and members; writes the config.yaml of every member
+    whose config it changed (on the writer process)."""
+    state, values, changed = hook(chunk, state, values, list(members), greedy)
+    _write_configs([new for old, new in zip(members, changed, strict=True)
+                    if new.config != old.config])
+    return state, values, changed
+
+
 def run_training(config: Config, run_dir: str | Path, resume: bool = False,
                  progress: bool = True, seeds: Sequence[int] | None = None,
                  progress_fn: ProgressFn | None = None) -> RunResult:
@@ -715,12 +748,20 @@ def run_training(config: Config, run_dir: str | Path, resume: bool = False,
 
 def run_members(members: Sequence[Member], resume: bool = False, progress: bool = True,
                 batched: bool = True, run_dir: str | Path | None = None,
-                progress_fn: ProgressFn | None = None) -> RunResult:
+                progress_fn: ProgressFn | None = None, traced: Sequence[str] | None = None,
+                between_chunks: BetweenChunks | None = None) -> RunResult:
     """Train `members` at once in one vmapped program, each into its own run dir.
 
     The members' configs may differ in their seeds and in `TRACEABLE_FIELDS`
-    only (one `static_key`): the differing values are traced, one per member.
-    `batched=False` runs a single member without the member axis.
+    only (one `static_key`): the differing values are traced, one per member
+    (`traced` names the traced fields instead: they may then change between
+    chunks). `batched=False` runs a single member without the member axis.
+
+    `between_chunks(chunk, state, values, members, greedy)`, called after each
+    chunk's rows and before its checkpoint, may return a changed state, values of
+    the traced fields and members (population-based training's exploit step); the
+    config.yaml of a member whose config changed is written again, and the chunk's
+    checkpoint holds the new state and configs.
 
     After each chunk the rows (one per member, the columns of metrics.csv) go to
     the members' metrics.csv, to TensorBoard when tensorboardX is installed, to
@@ -731,7 +772,7 @@ def run_members(members: Sequence[Member], resume: bool = False, progress: bool 
     """
     members = _checked_members(members, batched)
     config = members[0].config
-    swept, values = _traced_values(members, batched)
+    swept, values = _traced_values(members, batched, traced)
     _prepare_run_dirs(members, resume)
     logs = [MetricsLog(member.run_dir / METRICS_FILE) for member in members]
     chunk, metas = _resume_metas(members, logs) if resume else (None, [FRESH_META] * len(members))
@@ -767,6 +808,11 @@ def run_members(members: Sequence[Member], resume: bool = False, progress: bool 
             rows = _metrics_rows(config, clock, state, metrics, batched, greedy, episodes)
             episodes = [row["episodes"] for row in rows]
             report(chunk, rows)
+            if between_chunks is not None:
+                started = time.perf_counter()
+                state, values, members = _between_chunks(between_chunks, chunk, state,
+                                                         values, members, greedy)
+                wall_time += time.perf_counter() - started
             if _checkpoint_due(config, chunk, len(sizes)):
                 if is_writer():
                     _sync_run_files(members, logs)

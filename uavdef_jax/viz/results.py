@@ -361,3 +361,61 @@ def plot_sweep_summary(rows: Sequence[Mapping[str, Any]],
     episodes = rows[0].get("episodes_per_seed", "?")
     fig.suptitle(f"sweep summary ({episodes} episodes per seed)")
     return fig
+
+
+MAX_LINEAGE_COLUMNS = 4  # populations drawn side by side in `plot_pbt_lineage`
+
+
+def _lineage_panel(ax: Axes, rows: Sequence[Mapping[str, Any]]) -> Any:
+    """One population's members (y) over env steps (x): a point per member and step
+    coloured by its score, a line from each replaced member's parent at the step before."""
+    steps = sorted({row[ENV_STEPS] for row in rows})
+    previous = dict(zip(steps[1:], steps[:-1], strict=True))
+    for row in rows:
+        if row["replaced"]:
+            ax.plot([previous[row[ENV_STEPS]], row[ENV_STEPS]], [row["parent"], row["member"]],
+                    color="tab:gray", lw=0.8)
+    scored = [row for row in rows if np.isfinite(row["score"])]
+    points = ax.scatter([row[ENV_STEPS] for row in scored], [row["member"] for row in scored],
+                        c=[row["score"] for row in scored], cmap="viridis", vmin=0.0, vmax=1.0,
+                        s=18, zorder=3)
+    ax.set_ylabel("member", fontsize=8)
+    ax.grid(alpha=0.3)
+    return points
+
+
+def _field_panel(ax: Axes, rows: Sequence[Mapping[str, Any]], field: str) -> None:
+    """Every member's value of `field` after each step, as steps over env steps."""
+    for member in sorted({row["member"] for row in rows}):
+        own = sorted((row for row in rows if row["member"] == member),
+                     key=lambda row: row[ENV_STEPS])
+        ax.step([row[ENV_STEPS] for row in own], [row[field] for row in own], where="post",
+                lw=1.0)
+    values = np.array([row[field] for row in rows], np.float64)
+    if values.min() > 0 and values.max() / values.min() > 20:
+        ax.set_yscale("log")
+    ax.set_ylabel(field, fontsize=8)
+    ax.grid(alpha=0.3)
+
+
+def plot_pbt_lineage(rows: Sequence[Mapping[str, Any]], fields: Sequence[str]) -> Figure:
+    """Population-based training (the rows of pbt.csv): per population (a column, the
+    first `MAX_LINEAGE_COLUMNS`) its lineage, each member's greedy score at every
+    exploit step and who copied whom, then one panel per moved field of every
+    member's value over env steps."""
+    if not rows:
+        raise ValueError("the lineage holds no row")
+    populations = sorted({row["population"] for row in rows})[:MAX_LINEAGE_COLUMNS]
+    fig, axes = _new_figure(1 + len(fields), len(populations),
+                            (max(6.5, 4.5 * len(populations)), 2.4 * (1 + len(fields))))
+    points = None
+    for col, population in enumerate(populations):
+        own = [row for row in rows if row["population"] == population]
+        points = _lineage_panel(axes[0, col], own)
+        axes[0, col].set_title(f"population of seed {population}", fontsize=9)
+        for row, field in enumerate(fields, start=1):
+            _field_panel(axes[row, col], own, field)
+        axes[-1, col].set_xlabel("env steps (per member)", fontsize=8)
+    fig.colorbar(points, ax=axes[0, :].tolist(), label="greedy success (selection)")
+    fig.suptitle("PBT: who copied whom, scores and hyperparameters")
+    return fig
