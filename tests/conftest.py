@@ -54,6 +54,7 @@ RUN_DIRS = {CACHE_VARIABLE: "uavdef-jax-test-compiles-",
 # Modules by their time on one worker (pytest --durations), slowest first, so that the
 # last module a worker takes is a short one; the others follow in collection order.
 SLOW_MODULES = ("test_benchmarks_smoke.py", "test_sharding.py", "test_sweep.py", "test_pbt.py",
+                "test_randomize.py",
                 "test_train_cli.py", "test_training.py", "test_faults.py", "test_agents.py",
                 "test_planner.py", "test_evaluate.py", "test_export.py", "test_notebook.py",
                 "test_figures.py", "test_neighbour_critic.py", "test_draws.py", "test_reference.py",

@@ -29,6 +29,7 @@ from uavdef_jax.checks import (
 )
 from uavdef_jax.env.environment import make_params
 from uavdef_jax.env.params import EnvParams, convert_overrides
+from uavdef_jax.env.randomize import check_corners, parse_randomization
 from uavdef_jax.files import write_text_atomically
 from uavdef_jax.scenarios import get_scenario
 
@@ -57,11 +58,16 @@ class EnvConfig:
     scenario: a registered scenario (`uavdef_jax.scenarios`), or "" for MODEL.md's
         model; its overrides come first, `params` on top. With a scenario,
         `num_uavs` is the scenario's (a config that gives another is refused).
+    randomize: domain randomisation (`uavdef_jax.env.randomize`): traced `EnvParams`
+        fields mapped to ``{uniform: [low, high]}`` or ``{choice: [values]}``; every
+        training env slot draws its own values at every reset, on top of the params
+        above (empty: every slot runs those params).
     """
 
     num_uavs: int = 5
     params: Mapping[str, Any] = dataclasses.field(default_factory=FrozenDict)
     scenario: str = ""
+    randomize: Mapping[str, Any] = dataclasses.field(default_factory=FrozenDict)
 
     def make_params(self, num_uavs: int | None = None) -> EnvParams:
         """Validated `EnvParams` (optionally for another swarm size, as in evaluation)."""
@@ -372,7 +378,7 @@ class Config:
 STORAGE_FIELDS = ("train.keep_checkpoints",)
 # Fields added after runs were saved without them, with the default that computes what
 # those runs computed: left out of the comparison at that default, so the runs still resume.
-LATER_FIELDS = {"env.scenario": "",
+LATER_FIELDS = {"env.scenario": "", "env.randomize": {},
                 **{f"agent.{name}": getattr(AgentConfig(), name) for name in PPO_FIELDS}}
 
 SECTIONS = {"env": EnvConfig, "agent": AgentConfig, "replay": ReplayConfig, "train": TrainConfig}
@@ -474,6 +480,9 @@ def _check_type(name: str, value: Any, annotation: Any) -> Any:
         if not isinstance(value, Mapping):
             raise ConfigError(f"{name}={shown} is invalid: expected a mapping")
         try:
+            if name == "env.randomize":
+                return FrozenDict({field.name: {field.kind: field.values}
+                                   for field in parse_randomization(value)})
             return FrozenDict(convert_overrides(value))
         except ValueError as error:
             raise ConfigError(f"{name}: {error}") from None
@@ -538,6 +547,8 @@ def _build_section(section: str, cls: type, raw: Any) -> Any:
 def _check_consistency(config: Config) -> Config:
     try:
         env_params = config.env.make_params()
+        if config.env.randomize:
+            check_corners(env_params, parse_randomization(config.env.randomize))
     except (TypeError, ValueError) as error:
         raise ConfigError(f"env: {error}") from None
     if config.num_iterations < 1:
@@ -737,6 +748,15 @@ def config_from_dict(raw: Any) -> Config:
     return config
 
 
+def _plain(value: Any) -> Any:
+    """`value` with its mappings as dicts and its tuples as lists, all the way down."""
+    if isinstance(value, Mapping):
+        return {key: _plain(item) for key, item in value.items()}
+    if isinstance(value, (tuple, list)):
+        return [_plain(item) for item in value]
+    return value
+
+
 def config_to_dict(config: Config) -> dict[str, Any]:
     """Plain nested dict (lists, not tuples) that `config_from_dict` reads back."""
     out = {}
@@ -744,11 +764,7 @@ def config_to_dict(config: Config) -> dict[str, Any]:
         section = {}
         for field in dataclasses.fields(getattr(config, name)):
             value = getattr(getattr(config, name), field.name)
-            if isinstance(value, tuple):
-                value = list(value)
-            elif isinstance(value, Mapping):
-                value = {k: list(v) if isinstance(v, tuple) else v for k, v in value.items()}
-            section[field.name] = value
+            section[field.name] = _plain(value)
         out[name] = section
     return out
 

@@ -36,6 +36,7 @@ from uavdef_jax.config import Config
 from uavdef_jax.devices import DATA_AXIS
 from uavdef_jax.env.environment import UAVDefenseEnv
 from uavdef_jax.env.params import EnvParams
+from uavdef_jax.env.randomize import RandomizedEnv, RandomizedState, make_env
 from uavdef_jax.env.state import EnvState
 from uavdef_jax.training.episodes import ended_episode_sums, greedy_outcomes
 from uavdef_jax.training.sharding import device_key, device_layout, local_slice
@@ -46,7 +47,7 @@ class PPOTrainState:
     """Everything the next iteration depends on."""
 
     agent: PPOState
-    env_state: EnvState  # leaves [num_envs, ...] ([D, num_envs / D, ...] with D devices)
+    env_state: EnvState | RandomizedState  # leaves [num_envs, ...] ([D, num_envs / D, ...])
     obs: jax.Array  # [num_envs, num_uavs, obs_dim]
     episode_return: jax.Array  # [num_envs] running team return (mean over UAVs)
     key: jax.Array  # PRNG key of the next iteration
@@ -87,7 +88,7 @@ class PPOTrainer:
     """The bound components of a PPO run and the pure functions over `PPOTrainState`."""
 
     config: Config = struct.field(pytree_node=False)
-    env: UAVDefenseEnv = struct.field(pytree_node=False)
+    env: UAVDefenseEnv | RandomizedEnv = struct.field(pytree_node=False)
     env_params: EnvParams
     agent: PPO = struct.field(pytree_node=False)
 
@@ -235,6 +236,6 @@ def make_ppo_trainer(config: Config) -> PPOTrainer:
     env_params = config.env.make_params()
     action_scale = (env_params.accel_tangential_max, env_params.accel_normal_max)
     gradient_axis = DATA_AXIS if config.train.num_devices > 1 else None
-    return PPOTrainer(config=config, env=UAVDefenseEnv(), env_params=env_params,
+    return PPOTrainer(config=config, env=make_env(config.env.randomize), env_params=env_params,
                       agent=make_ppo(config.agent, action_scale, config.num_updates,
                                      gradient_axis))

@@ -46,6 +46,7 @@ from uavdef_jax.config import Config
 from uavdef_jax.devices import DATA_AXIS, device_mesh
 from uavdef_jax.env.environment import UAVDefenseEnv
 from uavdef_jax.env.params import EnvParams
+from uavdef_jax.env.randomize import RandomizedEnv, RandomizedState, make_env
 from uavdef_jax.env.state import EnvState
 from uavdef_jax.replay import (
     Replay,
@@ -87,7 +88,7 @@ class TrainState:
 
     agent: DDPGState
     replay: ReplayState
-    env_state: EnvState  # leaves [num_envs, ...]
+    env_state: EnvState | RandomizedState  # leaves [num_envs, ...] (with the drawn params)
     obs: jax.Array  # [num_envs, num_uavs, obs_dim]
     episode_return: jax.Array  # [num_envs] running team return (mean over UAVs) of each episode
     key: jax.Array  # PRNG key of the next iteration
@@ -116,7 +117,7 @@ class Trainer:
     """The bound components of a run and the pure functions over `TrainState`."""
 
     config: Config = struct.field(pytree_node=False)
-    env: UAVDefenseEnv = struct.field(pytree_node=False)
+    env: UAVDefenseEnv | RandomizedEnv = struct.field(pytree_node=False)
     env_params: EnvParams
     agent: DDPG = struct.field(pytree_node=False)
     replay: Replay = struct.field(pytree_node=False)
@@ -441,7 +442,7 @@ def make_trainer(config: Config) -> Trainer | PPOTrainer:
     action_scale = (env_params.accel_tangential_max, env_params.accel_normal_max)
     return Trainer(
         config=config,
-        env=UAVDefenseEnv(),
+        env=make_env(config.env.randomize),
         env_params=env_params,
         agent=make_ddpg(config.agent, action_scale, config.num_updates,
                         env_params.num_neighbours,
