@@ -17,7 +17,8 @@ from uavdef_jax.config import (
     save_config,
 )
 
-CONFIGS = ("configs/paper.yaml", "configs/default.yaml", "configs/hard.yaml")
+CONFIGS = ("configs/paper.yaml", "configs/default.yaml", "configs/hard.yaml",
+           "configs/generalist.yaml")
 
 
 @pytest.mark.parametrize("path", CONFIGS)

@@ -17,6 +17,7 @@ import uavdef_jax
 from uavdef_jax.baselines import get_policy
 from uavdef_jax.config import ConfigError, config_from_dict, load_config, save_config
 from uavdef_jax.env.randomize import RandomizedEnv, make_env
+from uavdef_jax.scenarios import SCENARIOS
 from uavdef_jax.training.runner import run_training
 
 pytestmark = pytest.mark.filterwarnings("ignore::uavdef_jax.config.LearningBudgetWarning")
@@ -158,8 +159,33 @@ def test_a_config_with_randomize_saves_and_loads_back(tmp_path):
     ({"kill_prob_max": {"uniform": [0.05, 0.85]}}, "gives invalid params"),
     ({"enemy_spawn_low": {"choice": [[70, 70], [95, 95]]}}, "gives invalid params"),
     ([1, 2], "expected a mapping"),
+    ({"scenario": {"choice": ["paper-5uav-v1", "no-such-scenario"]}}, "each of ["),
+    ({"scenario": {"uniform": [0, 1]}}, "expected {choice: [scenario names]}"),
+    ({"scenario": {"choice": ["sparse-kill-30uav-v1"]}}, "sets num_neighbours=1"),
+    ({"scenario": {"choice": ["hard-3uav-v1"]}, "kill_prob_max": {"uniform": [0.5, 0.8]}},
+     "the drawn scenarios set it too"),
 ])
 def test_bad_randomize_entries_are_refused_naming_the_field(randomize, message):
     with pytest.raises(ConfigError) as error:
         _config(randomize)
     assert message in str(error.value)
+
+
+def test_a_field_both_drawn_and_given_in_env_params_is_refused():
+    raw = {**BASE, "env": {"params": {"enemy_speed": 12.0},
+                           "randomize": {"enemy_speed": {"uniform": [10.5, 17.5]}}}}
+    with pytest.raises(ConfigError, match="env.params.enemy_speed is drawn by env.randomize"):
+        config_from_dict(raw)
+
+
+def test_drawn_scenarios_set_all_their_fields_at_once():
+    names = ["paper-5uav-v1", "fast-enemy-5uav-v1", "close-spawn-3uav-v1", "lone-1uav-v1"]
+    env = make_env(_config({"scenario": {"choice": names}}).env.randomize)
+    values = jax.device_get(jax.vmap(env.draw_values)(jax.random.split(jax.random.key(0), 64)))
+    rows = {tuple(np.concatenate([np.ravel(getattr(SCENARIOS[n].make_params(), f))
+                                  for f in sorted(values)]).astype(np.float32)) for n in names}
+    drawn = {tuple(np.concatenate([np.ravel(values[f][i]) for f in sorted(values)]))
+             for i in range(64)}
+    assert drawn == rows  # every draw one whole scenario, and every scenario drawn
+    assert sorted(values) == ["attack_radius", "enemy_spawn_high", "enemy_spawn_low",
+                              "enemy_speed", "kill_prob_max"]

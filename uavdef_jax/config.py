@@ -29,7 +29,7 @@ from uavdef_jax.checks import (
 )
 from uavdef_jax.env.environment import make_params
 from uavdef_jax.env.params import EnvParams, convert_overrides
-from uavdef_jax.env.randomize import check_corners, parse_randomization
+from uavdef_jax.env.randomize import ScenarioChoice, check_corners, parse_randomization
 from uavdef_jax.files import write_text_atomically
 from uavdef_jax.scenarios import get_scenario
 
@@ -481,7 +481,7 @@ def _check_type(name: str, value: Any, annotation: Any) -> Any:
             raise ConfigError(f"{name}={shown} is invalid: expected a mapping")
         try:
             if name == "env.randomize":
-                return FrozenDict({field.name: {field.kind: field.values}
+                return FrozenDict({field.name: field.spec()
                                    for field in parse_randomization(value)})
             return FrozenDict(convert_overrides(value))
         except ValueError as error:
@@ -544,11 +544,24 @@ def _build_section(section: str, cls: type, raw: Any) -> Any:
     return cls(**values)
 
 
+def _check_randomization(env: EnvConfig, env_params: EnvParams) -> None:
+    """`env.randomize` against the params it draws on top of: every corner valid, and
+    no field both drawn and given in `env.params` (ValueError naming it)."""
+    distributions = parse_randomization(env.randomize, env_params)
+    drawn = [name for d in distributions
+             for name in (d.fields if isinstance(d, ScenarioChoice) else (d.name,))]
+    twice = [name for name in drawn if name in env.params]
+    if twice:
+        raise ValueError(f"env.params.{twice[0]} is drawn by env.randomize too; give it in "
+                         f"one of the two")
+    check_corners(env_params, distributions)
+
+
 def _check_consistency(config: Config) -> Config:
     try:
         env_params = config.env.make_params()
         if config.env.randomize:
-            check_corners(env_params, parse_randomization(config.env.randomize))
+            _check_randomization(config.env, env_params)
     except (TypeError, ValueError) as error:
         raise ConfigError(f"env: {error}") from None
     if config.num_iterations < 1:

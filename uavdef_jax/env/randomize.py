@@ -10,6 +10,13 @@ A config's `env.randomize` maps traced `EnvParams` fields to distributions:
         enemy_spawn_low: {choice: [[70, 70], [50, 50]]}   # a pair field: whole pairs
         enemy_spawn_high: {uniform: [[60, 60], [90, 90]]} # or each axis in its range
 
+or draws whole registered scenarios (`uavdef_jax.scenarios`), each episode one of
+them with all its overrides at once (the swarm size stays the config's):
+
+    env:
+      randomize:
+        scenario: {choice: [paper-5uav-v1, hard-3uav-v1, low-kill-3uav-v1]}
+
 `RandomizedEnv` has the API of `UAVDefenseEnv` (`reset`, `step`,
 `step_without_reset`, `observe`); its state (`RandomizedState`) is the episode's
 `EnvState` and the slot's drawn values, so a checkpoint holds them and a resumed
@@ -43,6 +50,7 @@ from uavdef_jax.env.state import EnvState
 
 RANDOMIZE_STREAM = 0x52  # fold_in constant of the draws of an episode's values
 UNIFORM, CHOICE = "uniform", "choice"
+SCENARIO = "scenario"  # the entry that draws whole registered scenarios
 # Traced fields the learner reads outside the env: its actions are scaled by the bounds.
 FIXED_FIELDS = ("accel_tangential_max", "accel_normal_max")
 MAX_CORNERS = 4096  # corners of the declared box validated as env params
@@ -74,6 +82,10 @@ class FieldDistribution:
         u = jax.random.uniform(key, table.shape[1:], jnp.float32)
         return table[0] + u * (table[1] - table[0])
 
+    def spec(self) -> dict[str, tuple[Any, ...]]:
+        """The entry as a config holds it: ``{kind: values}``."""
+        return {self.kind: self.values}
+
     @property
     def constant(self) -> Any:
         """The field's one value when the distribution has a single one, else None."""
@@ -88,6 +100,65 @@ class FieldDistribution:
         return tuple(itertools.product(*zip(low, high, strict=True)))
 
 
+@dataclasses.dataclass(frozen=True)
+class ScenarioChoice:
+    """Each episode one of `names` (registered scenarios), with every field that any of
+    them overrides set at once: `rows[i]` holds scenario i's values of `fields`."""
+
+    names: tuple[str, ...]
+    fields: tuple[str, ...]
+    rows: tuple[tuple[Any, ...], ...]
+
+    name = SCENARIO
+
+    def draw(self, key: jax.Array) -> dict[str, jax.Array]:
+        """The values of one drawn scenario, by field."""
+        index = jax.random.randint(key, (), 0, len(self.names))
+        return {name: jnp.asarray([row[column] for row in self.rows],
+                                  jnp.int32 if FIELD_KINDS[name] == "int" else jnp.float32
+                                  )[index] for column, name in enumerate(self.fields)}
+
+    def spec(self) -> dict[str, tuple[str, ...]]:
+        """The entry as a config holds it: ``{choice: names}``."""
+        return {CHOICE: self.names}
+
+    @property
+    def constant(self) -> dict[str, Any] | None:
+        """The one scenario's values when a single one is listed, else None."""
+        return dict(zip(self.fields, self.rows[0], strict=True)) if len(self.rows) == 1 else None
+
+    def corners(self) -> tuple[dict[str, Any], ...]:
+        """Every listed scenario's values (the only points drawn)."""
+        return tuple(dict(zip(self.fields, row, strict=True)) for row in self.rows)
+
+
+def _scenario_choice(spec: Any, base: EnvParams | None) -> ScenarioChoice:
+    """The `ScenarioChoice` of the entry ``scenario: {choice: [names]}``."""
+    from uavdef_jax.scenarios import SCENARIOS
+
+    where = f"env.randomize.{SCENARIO}"
+    names = spec.get(CHOICE) if isinstance(spec, Mapping) and set(spec) == {CHOICE} else None
+    if (not isinstance(names, (list, tuple)) or not names
+            or not all(isinstance(n, str) and n in SCENARIOS for n in names)):
+        raise RandomizationError(f"{where}={short_repr(spec)} is invalid: expected {{choice: "
+                                 f"[scenario names]}}, each of {list(SCENARIOS)}")
+    fields = tuple(sorted({f for n in names for f in SCENARIOS[n].overrides
+                           if f in _traced_fields()}))
+    scenarios = {n: SCENARIOS[n].make_params() for n in names}
+    if base is not None:
+        for n, params in scenarios.items():
+            static = [f.name for f in dataclasses.fields(EnvParams)
+                      if not f.metadata.get("pytree_node", True) and f.name != "num_uavs"
+                      and getattr(params, f.name) != getattr(base, f.name)]
+            if static:
+                raise RandomizationError(
+                    f"{where}: scenario {n!r} sets {static[0]}={getattr(params, static[0])!r} "
+                    f"but the config runs {getattr(base, static[0])!r}: it shapes the program, "
+                    f"so every slot must share it; leave {n!r} out")
+    rows = tuple(tuple(json_key(getattr(scenarios[n], f)) for f in fields) for n in names)
+    return ScenarioChoice(tuple(names), fields, rows)
+
+
 def json_key(value: Any) -> Any:
     """A hashable form of a field value (a pair becomes a tuple)."""
     return tuple(value) if isinstance(value, (list, tuple)) else value
@@ -97,8 +168,12 @@ def _traced_fields() -> list[str]:
     return [f.name for f in dataclasses.fields(EnvParams) if f.metadata.get("pytree_node", True)]
 
 
-def parse_field(name: Any, spec: Any) -> FieldDistribution:
-    """The `FieldDistribution` of one `env.randomize` entry; RandomizationError naming it."""
+def parse_field(name: Any, spec: Any, base: EnvParams | None = None
+                ) -> FieldDistribution | ScenarioChoice:
+    """The distribution of one `env.randomize` entry (`base`: the config's params, to
+    check a scenario choice's static fields against); RandomizationError naming it."""
+    if name == SCENARIO:
+        return _scenario_choice(spec, base)
     where = f"env.randomize.{name}"
     if name not in _traced_fields() or name in FIXED_FIELDS:
         allowed = [n for n in _traced_fields() if n not in FIXED_FIELDS]
@@ -129,15 +204,31 @@ def parse_field(name: Any, spec: Any) -> FieldDistribution:
     return FieldDistribution(str(name), kind, values)
 
 
-def parse_randomization(raw: Any) -> tuple[FieldDistribution, ...]:
-    """Every entry of an `env.randomize` mapping, in its order."""
+Distribution = FieldDistribution | ScenarioChoice
+
+
+def parse_randomization(raw: Any, base: EnvParams | None = None) -> tuple[Distribution, ...]:
+    """Every entry of an `env.randomize` mapping, in its order; a field set both by an
+    entry and by a drawn scenario is refused."""
     if not isinstance(raw, Mapping):
         raise RandomizationError(f"env.randomize={short_repr(raw)} is invalid: expected a "
                                  f"mapping of EnvParams fields to distributions")
-    return tuple(parse_field(name, spec) for name, spec in raw.items())
+    distributions = tuple(parse_field(name, spec, base) for name, spec in raw.items())
+    drawn = {f for d in distributions if isinstance(d, ScenarioChoice) for f in d.fields}
+    twice = sorted(drawn & set(raw))
+    if twice:
+        raise RandomizationError(f"env.randomize.{twice[0]} is invalid: the drawn scenarios "
+                                 f"set it too; give it in one of the two")
+    return distributions
 
 
-def check_corners(params: EnvParams, fields: tuple[FieldDistribution, ...]) -> None:
+def _corner_values(distribution: Distribution, corner: Any) -> dict[str, Any]:
+    if isinstance(distribution, ScenarioChoice):
+        return corner
+    return {distribution.name: corner}
+
+
+def check_corners(params: EnvParams, fields: tuple[Distribution, ...]) -> None:
     """Every corner of the declared box must be valid params (`validate_params`): the
     env's constraints are bounds, orderings and monotone or convex in each field, so
     then every value drawn inside the box is valid too."""
@@ -146,7 +237,8 @@ def check_corners(params: EnvParams, fields: tuple[FieldDistribution, ...]) -> N
         raise RandomizationError(f"env.randomize has {corners} corners, more than the "
                                  f"{MAX_CORNERS} checked; randomise fewer fields or values")
     for corner in itertools.product(*(field.corners() for field in fields)):
-        values = dict(zip((field.name for field in fields), corner, strict=True))
+        values = {name: value for field, point in zip(fields, corner, strict=True)
+                  for name, value in _corner_values(field, point).items()}
         try:
             validate_params(params.replace(**values))
         except ValueError as error:
@@ -167,22 +259,33 @@ class RandomizedEnv:
     """`UAVDefenseEnv` whose every episode draws `fields`' values (hashable: a static
     jit argument, equal when the distributions are)."""
 
-    fields: tuple[FieldDistribution, ...]
+    fields: tuple[Distribution, ...]
     base: UAVDefenseEnv = dataclasses.field(default_factory=UAVDefenseEnv)
 
     def draw_values(self, key: jax.Array) -> dict[str, jax.Array]:
-        """The values of a new episode, from the key that resets it."""
+        """The values of a new episode by field, from the key that resets it."""
         stream = jax.random.fold_in(key, RANDOMIZE_STREAM)
         keys = jax.random.split(stream, len(self.fields))
-        return {field.name: field.draw(k) for field, k in zip(self.fields, keys, strict=True)}
+        values = {}
+        for field, field_key in zip(self.fields, keys, strict=True):
+            drawn = field.draw(field_key)
+            values.update(drawn if isinstance(field, ScenarioChoice) else {field.name: drawn})
+        return values
 
     def episode_params(self, params: EnvParams, values: Mapping[str, jax.Array]) -> EnvParams:
         """`params` with an episode's drawn values; a field of a single value (a range of
-        zero width) takes it as a constant, as the fixed-parameter env does, so that
-        the compiled arithmetic and its rounding are the same."""
-        return params.replace(**{
-            field.name: values[field.name] if field.constant is None else field.constant
-            for field in self.fields})
+        zero width, one scenario) takes it as a constant, as the fixed-parameter env
+        does, so that the compiled arithmetic and its rounding are the same."""
+        chosen = {}
+        for field in self.fields:
+            constant = field.constant
+            names = field.fields if isinstance(field, ScenarioChoice) else (field.name,)
+            if constant is None:
+                chosen.update({name: values[name] for name in names})
+            else:
+                chosen.update(constant if isinstance(field, ScenarioChoice)
+                              else {field.name: constant})
+        return params.replace(**chosen)
 
     def reset(self, key: jax.Array, params: EnvParams) -> tuple[jax.Array, RandomizedState]:
         """`UAVDefenseEnv.reset` with freshly drawn values: obs [N, D], the state."""
@@ -239,7 +342,8 @@ class RandomizedEnv:
 
 
 def make_env(randomize: Mapping[str, Any]) -> UAVDefenseEnv | RandomizedEnv:
-    """The env of a config's `env.randomize`: `UAVDefenseEnv` when it is empty."""
+    """The env of a config's `env.randomize` (checked by the config): `UAVDefenseEnv`
+    when it is empty."""
     if not randomize:
         return UAVDefenseEnv()
     return RandomizedEnv(parse_randomization(randomize))
