@@ -331,4 +331,12 @@ def test_initial_values_are_a_random_sweep_s_and_member_seeds_do_not_collide(tmp
     "configs/pbt/*.yaml")))
 def test_the_shipped_pbt_files_load(path):
     spec = load_pbt(path)
-    assert spec.population >= 2 and spec.plan.replaced >= 1
+    assert spec.population >= 2
+    assert spec.plan.replaced >= 1 if spec.exploit_every_chunks else spec.plan.replaced == 0
+
+
+def test_the_shipped_random_search_starts_where_pbt_does():
+    configs = Path(__file__).resolve().parents[1] / "configs" / "pbt"
+    pbt, search = load_pbt(configs / "hard.yaml"), load_pbt(configs / "hard-random.yaml")
+    assert [c.agent for c in pbt.initial[0]] == [c.agent for c in search.initial[0]]
+    assert search.plan.fields == pbt.plan.fields

@@ -89,7 +89,7 @@ class FieldDistribution:
     @property
     def constant(self) -> Any:
         """The field's one value when the distribution has a single one, else None."""
-        distinct = {json_key(value) for value in self.values}
+        distinct = {hashable(value) for value in self.values}
         return self.values[0] if len(distinct) == 1 else None
 
     def corners(self) -> tuple[Any, ...]:
@@ -147,19 +147,18 @@ def _scenario_choice(spec: Any, base: EnvParams | None) -> ScenarioChoice:
     scenarios = {n: SCENARIOS[n].make_params() for n in names}
     if base is not None:
         for n, params in scenarios.items():
-            static = [f.name for f in dataclasses.fields(EnvParams)
-                      if not f.metadata.get("pytree_node", True) and f.name != "num_uavs"
-                      and getattr(params, f.name) != getattr(base, f.name)]
+            static = [f for f in SCENARIOS[n].overrides if f not in _traced_fields()
+                      and getattr(params, f) != getattr(base, f)]
             if static:
                 raise RandomizationError(
                     f"{where}: scenario {n!r} sets {static[0]}={getattr(params, static[0])!r} "
                     f"but the config runs {getattr(base, static[0])!r}: it shapes the program, "
                     f"so every slot must share it; leave {n!r} out")
-    rows = tuple(tuple(json_key(getattr(scenarios[n], f)) for f in fields) for n in names)
+    rows = tuple(tuple(hashable(getattr(scenarios[n], f)) for f in fields) for n in names)
     return ScenarioChoice(tuple(names), fields, rows)
 
 
-def json_key(value: Any) -> Any:
+def hashable(value: Any) -> Any:
     """A hashable form of a field value (a pair becomes a tuple)."""
     return tuple(value) if isinstance(value, (list, tuple)) else value
 
