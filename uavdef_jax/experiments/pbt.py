@@ -569,7 +569,7 @@ def train_pbt(spec: PBTSpec, out: str | Path, resume: bool = False, progress: bo
     disk can hold every member's checkpoints. With `resume` it continues from the
     members' latest common checkpoint (their configs, the lineage and the exploit
     draws as they were), holding the lock of `out` while it trains. Returns the
-    seconds it trained and the members' count.
+    members' count and the run's chunks.
     """
     out = Path(out)
     base = spec.initial[0][0]
