@@ -58,16 +58,22 @@ def test_methods_run_once_are_kept_and_the_board_is_written(tmp_path, monkeypatc
                             [*canonical_overrides(), "train.total_env_steps=800"])
     # Every learner method trains the canonical run; each finds its own run dir finished.
     monkeypatch.setattr(leaderboard, "learner_config", lambda scenario, method: canonical)
+    monkeypatch.setattr(leaderboard, "generalist_config", lambda: canonical)
+    monkeypatch.setattr(leaderboard, "generalist_scenarios", lambda config: [SCENARIO])
     copy_run(shared_run("seeds"), tmp_path / "runs" / SCENARIO)
     copy_run(shared_run("seeds"), tmp_path / "runs" / "ippo" / SCENARIO)
+    copy_run(shared_run("seeds"), tmp_path / "runs" / "generalist")
     args = _board_args(tmp_path, "--methods", "intercept", "planner", "learner", "ippo",
-                       "--seeds", "0", "1", "--planner-episodes", "4")
+                       "generalist", "--seeds", "0", "1", "--planner-episodes", "4")
     assert leaderboard.main(args) == 0
     out = capsys.readouterr().out
     assert f"{SCENARIO}: learner ..." in out and f"{SCENARIO}: ippo ..." in out
     board = json.loads((tmp_path / "board.json").read_text())
     row = board["scenarios"][SCENARIO]
-    assert set(row) == {"intercept", "planner", "learner", "ippo"}
+    assert set(row) == {"intercept", "planner", "learner", "ippo", "generalist"}
+    assert row["generalist"]["run_dir"] == str(tmp_path / "runs" / "generalist")
+    assert row["generalist"]["config"] == "configs/generalist.yaml"
+    assert row["generalist"]["per_seed"] == row["learner"]["per_seed"]  # the same run here
     assert row["ippo"]["run_dir"] == str(tmp_path / "runs" / "ippo" / SCENARIO)
     assert row["ippo"]["config"] == "configs/ppo.yaml"
     assert row["planner"]["privileged"] and row["planner"]["summary"]["episodes"] == 4
@@ -78,16 +84,18 @@ def test_methods_run_once_are_kept_and_the_board_is_written(tmp_path, monkeypatc
     assert set(learner["still_improving"]) == {"0", "1"}
     assert row["intercept"]["summary"]["episodes"] == 16
     aggregates = board["summary"]["aggregates"]
-    assert set(aggregates) == {"intercept", "planner", "learner", "ippo"}
+    assert set(aggregates) == {"intercept", "planner", "learner", "ippo", "generalist"}
     assert set(board["summary"]["probability_of_improvement"]) == {
         "learner > intercept", "learner > planner", "ippo > intercept", "ippo > planner",
-        "ippo > learner"}
+        "ippo > learner", "generalist > intercept", "generalist > planner",
+        "generalist > learner"}
     assert board["summary"]["partial"] == {}
     iqm = aggregates["learner"]["iqm"]
     assert iqm["low"] <= iqm["point"] <= iqm["high"]
     text = (tmp_path / "board.md").read_text()
     assert f"| `{SCENARIO}` |" in text and "not run" in text and "planner (privileged)" in text
     assert "| IPPO |" in text and "| MAPPO |" in text
+    assert "generalist - specialist (points)" in text and text.count(" | +0.0 |") == 1
     assert "ms per decision" in text
     assert (tmp_path / "board.png").stat().st_size > 10_000
     # A second call finds everything done; other settings run the method again.
@@ -146,3 +154,10 @@ def test_aggregates_cover_the_scenarios_of_the_complete_methods_and_each_partial
     text = "\n".join(leaderboard._aggregate_lines({"summary": summary}))
     assert "### IPPO on the 1 scenarios it has finished so far" in text
     assert "P(ippo > learner) = 0.00" in text
+
+
+def test_the_generalist_plays_the_scenarios_it_draws_from():
+    config = leaderboard.generalist_config()
+    assert leaderboard.generalist_scenarios(config) == [
+        s for s in SCENARIOS if s != "sparse-kill-30uav-v1"]  # 1 neighbour: another observation
+    assert config.agent == load_config(ROOT / "configs/default.yaml").agent

@@ -1,7 +1,8 @@
 """The leaderboard: every method on every scenario, under one protocol (docs/protocol.md).
 
     python -m uavdef_jax.experiments.leaderboard [--scenarios NAME ...] \
-        [--methods random pursuit intercept planner learner ippo mappo] [--seeds 0 1 2] \
+        [--methods random pursuit intercept planner learner ippo mappo generalist] \
+        [--seeds 0 1 2] \
         [--episodes 10000] [--planner-episodes 1000] [--run-root runs/leaderboard] \
         [--out docs/leaderboard.md] [--json docs/leaderboard.json] \
         [--figure docs/figures/leaderboard.png]
@@ -18,7 +19,12 @@ For each scenario of `uavdef_jax.scenarios.SCENARIOS` (or those named), in ladde
   learner), `--seeds` in one vmapped program into `<run-root>/<scenario>/seed_<s>/` (the
   default learner) or `<run-root>/<method>/<scenario>/seed_<s>/`, and each seed's best
   greedy policy (selected on its own greedy-evaluation episodes) plays the same
-  `--episodes` episodes.
+  `--episodes` episodes;
+- the generalist (configs/generalist.yaml: the default learner trained once, on episodes
+  that each draw one of the ladder's scenarios) trains `--seeds` into
+  `<run-root>/generalist/` on its first scenario, and each seed's best policy plays every
+  scenario it was trained on at that scenario's swarm size, beside the specialist (the
+  default learner trained on that scenario alone).
 
 Every result is kept in the JSON as soon as it exists, with the settings that made it; a
 later call skips what is done (training resumes where it stopped), so the command can be
@@ -62,8 +68,12 @@ CONFIGS_DIR = Path(__file__).resolve().parents[2] / "configs"
 # Each learner method and the config it trains; `learner` is the default DDPG/TD3 learner.
 LEARNER_CONFIGS = {LEARNER: CONFIGS_DIR / "default.yaml", "ippo": CONFIGS_DIR / "ppo.yaml",
                    "mappo": CONFIGS_DIR / "mappo.yaml"}
-LEARNER_LABELS = {LEARNER: "learner (DDPG/TD3)", "ippo": "IPPO", "mappo": "MAPPO"}
-METHODS = (*HEURISTICS, PLANNER, *LEARNER_CONFIGS)
+GENERALIST = "generalist"
+GENERALIST_CONFIG = CONFIGS_DIR / "generalist.yaml"
+LEARNERS = (*LEARNER_CONFIGS, GENERALIST)  # the methods that train seeds
+LEARNER_LABELS = {LEARNER: "learner (DDPG/TD3)", "ippo": "IPPO", "mappo": "MAPPO",
+                  GENERALIST: "generalist (DDPG/TD3, one policy)"}
+METHODS = (*HEURISTICS, PLANNER, *LEARNERS)
 EVALUATION_SEED = 0  # every method plays the episodes of this evaluation seed
 
 # Every learner's budget per scenario: (train.total_env_steps, train.num_envs); the default
@@ -107,6 +117,17 @@ def learner_config(scenario: str, method: str = LEARNER) -> Config:
                         f"train.num_envs={num_envs}"])
 
 
+def generalist_config() -> Config:
+    """The generalist's config (configs/generalist.yaml), trained once for every scenario."""
+    return load_config(GENERALIST_CONFIG)
+
+
+def generalist_scenarios(config: Config) -> list[str]:
+    """The scenarios the generalist's episodes draw from (it plays only those)."""
+    drawn = config.env.randomize.get("scenario", {}).get("choice", ())
+    return [name for name in SCENARIOS if name in drawn]
+
+
 def greedy_curve(rows: Sequence[dict[str, str]]) -> list[tuple[int, float]]:
     """(env steps, greedy success) of every metrics.csv row that has one."""
     return [(int(row["env_steps"]), float(row["greedy_success_rate"]))
@@ -147,23 +168,35 @@ def learner_run_dir(run_root: Path, method: str, scenario: str) -> Path:
 
 def _learner(method: str, scenario: str, episodes: int, seeds: Sequence[int],
              run_root: Path, progress: bool) -> dict[str, Any]:
+    if method == GENERALIST:
+        config, run_dir, path = generalist_config(), run_root / GENERALIST, GENERALIST_CONFIG
+    else:
+        config = learner_config(scenario, method)
+        run_dir, path = learner_run_dir(run_root, method, scenario), LEARNER_CONFIGS[method]
+    return _train_and_evaluate(config, path, run_dir, scenario, episodes, seeds, progress)
+
+
+def _train_and_evaluate(config: Config, config_path: Path, run_dir: Path, scenario: str,
+                        episodes: int, seeds: Sequence[int], progress: bool
+                        ) -> dict[str, Any]:
+    """Train `config`'s `seeds` into `run_dir` (a finished run trains nothing), then
+    every seed's best policy plays `scenario` at its swarm size."""
     from uavdef_jax.training.runner import run_training
 
-    config = learner_config(scenario, method)
-    run_dir = learner_run_dir(run_root, method, scenario)
     start = time.perf_counter()
     run_training(config, run_dir, resume=run_dir.exists(), progress=progress,
                  seeds=list(seeds))
     train_seconds = time.perf_counter() - start
-    result = evaluate_sweep(run_dir, None, episodes, seed=EVALUATION_SEED, checkpoint=BEST,
+    size = SCENARIOS[scenario].num_uavs
+    result = evaluate_sweep(run_dir, [size], episodes, seed=EVALUATION_SEED, checkpoint=BEST,
                             baselines=[], scenario=scenario)
-    evaluated = result["sizes"][str(SCENARIOS[scenario].num_uavs)]
+    evaluated = result["sizes"][str(size)]
     rows = {str(s): MetricsLog(path / METRICS_FILE).rows()
             for s, path in seed_dirs(run_dir).items()}
     curves = {s: greedy_curve(seed_rows) for s, seed_rows in rows.items()}
     return {
         "kind": "learner", "episodes": episodes, "seeds": list(seeds),
-        "config": LEARNER_CONFIGS[method].relative_to(CONFIGS_DIR.parent).as_posix(),
+        "config": config_path.relative_to(CONFIGS_DIR.parent).as_posix(),
         "run_dir": str(run_dir),
         "train_seconds_this_call": train_seconds,
         # the last row's wall clock counts every call that trained the run
@@ -183,8 +216,9 @@ def settings_of(method: str, scenario: str, args: argparse.Namespace) -> dict[st
     """What a method's kept result must have been computed with to be reused."""
     if method == PLANNER:
         return {"episodes": args.planner_episodes}
-    if method in LEARNER_CONFIGS:
-        train = learner_config(scenario, method).train
+    if method in LEARNERS:
+        train = (generalist_config() if method == GENERALIST
+                 else learner_config(scenario, method)).train
         return {"episodes": args.episodes, "seeds": list(args.seeds),
                 "budget": {"total_env_steps": train.total_env_steps,
                            "num_envs": train.num_envs}}
@@ -215,7 +249,7 @@ def scores_matrix(board: dict[str, Any], method: str, scenarios: Sequence[str]):
     results = [board["scenarios"].get(s, {}).get(method) for s in scenarios]
     if not scenarios or any(r is None for r in results):
         return None
-    if method in LEARNER_CONFIGS:
+    if method in LEARNERS:
         seeds = sorted(set.intersection(*(set(r["per_seed"]) for r in results)))
         return [[r["per_seed"][seed]["success_rate"] for r in results] for seed in seeds]
     return [[_success(r) for r in results]]
@@ -237,7 +271,7 @@ def summarize_methods(board: dict[str, Any], methods: Sequence[str],
     for method, scores in matrices.items():
         if scores is not None:
             out["aggregates"][method] = {"runs": len(scores), **aggregate(scores)}
-    for method in (m for m in methods if m in LEARNER_CONFIGS and matrices[m] is not None):
+    for method in (m for m in methods if m in LEARNERS and matrices[m] is not None):
         others = ("intercept", PLANNER) + ((LEARNER,) if method != LEARNER else ())
         for other in (o for o in others if matrices.get(o) is not None):
             point, low, high = probability_of_improvement_ci(matrices[method],
@@ -291,14 +325,19 @@ def format_board(board: dict[str, Any]) -> str:
         f"of them, the planner the first {board['planner_episodes']}. Success with its 95% "
         "Wilson interval (a learner's pooled over its seeds, with the range of its "
         "seeds). The learners (the default DDPG/TD3 learner, IPPO and MAPPO) train on the "
-        "same budget per scenario (the last table). **The planner is privileged**: it reads "
+        "same budget per scenario (the last table); the generalist (configs/generalist.yaml) "
+        "is the default learner trained once on episodes drawn from the ladder's scenarios "
+        "(all but sparse-kill-30uav-v1, whose observation differs) and plays each at its "
+        "swarm size, beside the specialist trained on it alone. **The planner is "
+        "privileged**: it reads "
         "the true state and plans with the env's own step, so it estimates what a scenario "
         "allows (a lower bound of its ceiling); it is no learner and teaches none.",
         "",
         "| scenario | random | pursuit | intercept | planner (privileged) | "
-        + " | ".join(LEARNER_LABELS[m] for m in LEARNER_CONFIGS)
-        + " | best learner - best heuristic (points) | best learner - planner (points) |",
-        "|---|" + "---|" * (len(METHODS) + 2),
+        + " | ".join(LEARNER_LABELS[m] for m in LEARNERS)
+        + " | best learner - best heuristic (points) | best learner - planner (points) "
+          "| generalist - specialist (points) |",
+        "|---|" + "---|" * (len(METHODS) + 3),
     ]
     for name in SCENARIOS:
         row = board["scenarios"].get(name)
@@ -308,8 +347,11 @@ def format_board(board: dict[str, Any]) -> str:
                    default=None)
         learned = max((row[m]["mean_success"] for m in LEARNER_CONFIGS if m in row),
                       default=None)
+        generalist, specialist = (row[m]["mean_success"] if m in row else None
+                                  for m in (GENERALIST, LEARNER))
         lines.append(f"| `{name}` | " + " | ".join(_cell(row.get(m)) for m in METHODS)
-                     + f" | {_gap(learned, best)} | {_gap(learned, _success(row.get(PLANNER)))} |")
+                     + f" | {_gap(learned, best)} | {_gap(learned, _success(row.get(PLANNER)))}"
+                     f" | {_gap(generalist, specialist)} |")
     lines += _guidance_lines(board) + _aggregate_lines(board) + _budget_lines(board)
     return "\n".join(lines) + "\n"
 
@@ -379,16 +421,21 @@ def _budget_lines(board: dict[str, Any]) -> list[str]:
              "| scenario | method | seconds | budget | still improving at the end |",
              "|---|---|---|---|---|"]
     total = 0.0
+    generalist_trained = False  # the generalist trains once; its later rows only evaluate
     for name in SCENARIOS:
         for method, result in board["scenarios"].get(name, {}).items():
             seconds = method_seconds(result)
+            if method == GENERALIST:
+                if generalist_trained:
+                    seconds = result["seconds_this_call"] - result["train_seconds_this_call"]
+                generalist_trained = True
             total += seconds
             budget = improving = "-"
             if method == PLANNER:
                 compute = result["compute"]
                 budget = (f"{compute['env_steps_per_decision']:,.0f} env steps and "
                           f"{1e3 * compute['seconds_per_decision']:.1f} ms per decision")
-            if method in LEARNER_CONFIGS:
+            if method in LEARNERS:
                 b = result["budget"]
                 budget = f"{b['total_env_steps']:,} env steps, {b['num_envs']} env slots"
                 improving = ", ".join(f"seed {s}: {v['improving']}"
@@ -416,7 +463,7 @@ def plot_board(board: dict[str, Any], path: Path) -> None:
             if result is None:
                 continue
             y = result.get("mean_success", _success(result))
-            lo, hi = ((result["seed_min"], result["seed_max"]) if method in LEARNER_CONFIGS
+            lo, hi = ((result["seed_min"], result["seed_max"]) if method in LEARNERS
                       else result["summary"]["success_ci95"])
             xs.append(x + (offset - (len(METHODS) - 1) / 2) * 0.1)
             ys.append(y)
@@ -485,6 +532,9 @@ def update_board(board: dict[str, Any], args: argparse.Namespace,
     for scenario in (s for s in SCENARIOS if s in args.scenarios):
         row = board["scenarios"].setdefault(scenario, {})
         for method in (m for m in METHODS if m in args.methods):
+            if method == GENERALIST and scenario not in generalist_scenarios(
+                    generalist_config()):
+                continue  # not one of its scenarios (another observation, docs/scenarios.md)
             wanted = settings_of(method, scenario, args)
             done = row.get(method)
             if done is not None and all(done.get(k) == v for k, v in wanted.items()):
