@@ -35,7 +35,7 @@ from uavdef_jax.training.pbt import (
     explore,
     select_parents,
 )
-from uavdef_jax.training.runner import run_training
+from uavdef_jax.training.runner import member_sharding, run_training
 from uavdef_jax.training.traced import Hyperparameters
 
 pytestmark = pytest.mark.filterwarnings("ignore::uavdef_jax.config.LearningBudgetWarning")
@@ -112,6 +112,28 @@ def test_an_exploit_step_copies_exactly_the_chosen_members(copy_replay):
     for name, column in values.values.items():
         kept = ~replaced
         np.testing.assert_array_equal(np.asarray(new_values.values[name])[kept], column[kept])
+
+
+def test_an_exploit_step_over_members_spread_on_two_devices_keeps_their_layout():
+    """The members of a population spread over the session's two CPU devices: the same
+    step as on one device, each leaf still spread over both."""
+    members, plan = 8, _plan(size=4, replaced=1)
+    scores = np.array([0.2, 0.9, 0.5, 0.4, 0.6, 0.3, 0.1, 0.8])
+    expected = exploit_and_explore(_population_state(members), _values(members), scores,
+                                   np.array([3, 4]), chunk=2, plan=plan)
+    spread = jax.device_put(_population_state(members), member_sharding(2))
+    got = exploit_and_explore(spread, _values(members), scores, np.array([3, 4]), chunk=2,
+                              plan=plan)
+    for a, b in zip(jax.tree.leaves(jax.tree.map(_words, expected)),
+                    jax.tree.leaves(jax.tree.map(_words, got)), strict=True):
+        np.testing.assert_array_equal(a, b)
+    for leaf in jax.tree.leaves(got[0]):
+        assert leaf.sharding == member_sharding(2)
+
+
+def _words(leaf):
+    return jax.random.key_data(leaf) if jax.dtypes.issubdtype(leaf.dtype,
+                                                                jax.dtypes.prng_key) else leaf
 
 
 def test_explore_stays_in_bounds_and_is_reproducible_from_the_key():
@@ -266,7 +288,7 @@ def test_one_member_without_exploit_steps_equals_a_plain_run(tmp_path):
 def test_a_population_too_large_for_memory_is_refused_before_anything_is_written(
         tmp_path, monkeypatch, capsys):
     path = _write_pbt(tmp_path)
-    monkeypatch.setattr(pbt_experiment, "available_memory", lambda: (1000, "this test"))
+    monkeypatch.setattr(pbt_experiment, "available_memory", lambda devices: (1000, "this test"))
     assert train.main(["--pbt", str(path), "--run-dir", str(tmp_path / "pbt"),
                        "--no-progress"]) == 2
     error = capsys.readouterr().err
@@ -305,7 +327,10 @@ def test_bad_pbt_files_are_refused_naming_the_key(tmp_path, spec, message):
 def test_cli_refuses_pbt_with_a_config_a_seed_or_a_sweep(tmp_path, capsys):
     path = str(_write_pbt(tmp_path))
     for extra, message in ((["--seed", "1"], "drop --config and --seed"),
-                           (["--sweep", path], "not both")):
+                           (["--sweep", path], "not both"),
+                           (["--devices", "3"], "cannot spread 1 population(s) x 4 members"),
+                           (["--devices", "2", "--set", "train.num_devices=2"],
+                            "drop train.num_devices")):
         assert train.main(["--pbt", path, *extra]) == 2
         assert message in capsys.readouterr().err
 

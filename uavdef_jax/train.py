@@ -55,7 +55,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--devices", type=_device_count, metavar="N",
                         help="train data-parallel over N devices (train.num_devices): on a "
                              "CPU, one per core; 'all': the most devices JAX sees that the "
-                             "config's sizes divide evenly")
+                             "config's sizes divide evenly (with --pbt: the members spread "
+                             "over N devices, each whole on one)")
     parser.add_argument("--distributed", action="store_true",
                         help="join a multi-process run (jax.distributed) from "
                              "JAX_COORDINATOR_ADDRESS, JAX_NUM_PROCESSES and JAX_PROCESS_ID "
@@ -81,8 +82,8 @@ def _devices_override(args: argparse.Namespace, overrides: list[str]) -> list[st
     'all' takes the most of JAX's devices that every config of the run (each sweep
     variant) splits evenly: its sizes are loaded without the override to find it.
     """
-    if args.devices is None:
-        return []
+    if args.devices is None or args.pbt is not None:
+        return []  # PBT spreads its members over the devices (`_run_pbt`)
     if args.devices != "all":
         return [f"train.num_devices={args.devices}"]
     import jax
@@ -95,10 +96,6 @@ def _devices_override(args: argparse.Namespace, overrides: list[str]) -> list[st
             from uavdef_jax.experiments.sweep import load_sweep
 
             configs = [v.config for v in load_sweep(args.sweep, overrides).variants]
-        elif args.pbt is not None:
-            from uavdef_jax.experiments.pbt import load_pbt
-
-            configs = [load_pbt(args.pbt, overrides).initial[0][0]]
         else:
             configs = [load_config(args.config or DEFAULT_CONFIG, overrides)]
     return [f"train.num_devices={largest_device_count(configs, len(jax.devices()))}"]
@@ -153,15 +150,27 @@ def _run_sweep(args: argparse.Namespace, overrides: list[str]) -> int:
 def _run_pbt(args: argparse.Namespace, overrides: list[str]) -> int:
     from uavdef_jax.config import ConfigError
     from uavdef_jax.devices import DeviceError
-    from uavdef_jax.experiments.pbt import format_summary, load_pbt, summarize_pbt, train_pbt
+    from uavdef_jax.experiments.pbt import (
+        format_summary,
+        largest_member_devices,
+        load_pbt,
+        summarize_pbt,
+        train_pbt,
+    )
     from uavdef_jax.rundir import RunDirError
     from uavdef_jax.training.checkpoint import CheckpointError
 
     try:
         spec = load_pbt(args.pbt, overrides, seeds=args.seeds)
+        devices = args.devices or 1
+        if devices == "all":
+            import jax
+
+            devices = largest_member_devices(spec, len(jax.devices()))
         out = args.run_dir or Path("runs") / spec.name
         start = time.perf_counter()
-        trained = train_pbt(spec, out, resume=args.resume, progress=not args.no_progress)
+        trained = train_pbt(spec, out, resume=args.resume, progress=not args.no_progress,
+                            devices=devices)
         train_s = time.perf_counter() - start
         rows = summarize_pbt(spec, out)
     except (ConfigError, CheckpointError, RunDirError, DeviceError) as error:

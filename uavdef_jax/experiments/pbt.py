@@ -107,6 +107,7 @@ from uavdef_jax.training.runner import (
     chunk_sizes,
     disk_plan,
     format_bytes,
+    member_sharding,
     resume_chunk,
     run_members,
     train_state_bytes,
@@ -386,10 +387,11 @@ def load_pbt(path: str | Path, overrides: Sequence[str] = (),
                    initial=initial)
 
 
-def available_memory() -> tuple[int, str] | None:
-    """Bytes a population may fill and where: the accelerators' memory limit, or the
-    host's available memory on a CPU (None when neither can be read)."""
-    devices = jax.local_devices()
+def available_memory(num_devices: int = 1) -> tuple[int, str] | None:
+    """Bytes a population may fill and where: the memory limit of the first
+    `num_devices` accelerators, or the host's available memory on a CPU (None when
+    neither can be read)."""
+    devices = jax.local_devices()[:num_devices]
     if devices[0].platform != "cpu":
         limits = [(device.memory_stats() or {}).get("bytes_limit") for device in devices]
         if all(limits):
@@ -407,13 +409,13 @@ def available_memory() -> tuple[int, str] | None:
         return None
 
 
-def check_memory(spec: PBTSpec, config: Config) -> str:
+def check_memory(spec: PBTSpec, config: Config, devices: int = 1) -> str:
     """Refuse (`PBTError`, before anything is written) a population whose train states
     cannot fit in memory, naming what to lower; else one line of what it takes."""
     members = spec.population * len(spec.seeds)
     each = train_state_bytes(make_trainer(config))
     need = MEMORY_FACTOR * members * each
-    available = available_memory()
+    available = available_memory(devices)
     detail = (f"{len(spec.seeds)} population(s) x {spec.population} members x "
               f"{format_bytes(each)} of train state (replay.capacity={config.replay.capacity}, "
               f"train.num_envs={config.train.num_envs}) x {MEMORY_FACTOR}")
@@ -561,9 +563,29 @@ def _resumed_members(spec: PBTSpec, out: Path) -> tuple[list[Member], int | None
     return members, chunk, True
 
 
-def train_pbt(spec: PBTSpec, out: str | Path, resume: bool = False, progress: bool = True
-              ) -> dict[str, Any]:
-    """Train every population in one vmapped program with its exploit steps.
+def check_member_devices(spec: PBTSpec, devices: int) -> None:
+    """`devices` must divide the members and the base config must keep each member's env
+    slots on one device (`PBTError`, before anything is written)."""
+    members = spec.population * len(spec.seeds)
+    if devices < 1 or members % devices:
+        raise PBTError(f"--devices {devices} cannot spread {len(spec.seeds)} population(s) x "
+                       f"{spec.population} members = {members} evenly; give a count that "
+                       f"divides {members}")
+    if devices > 1 and spec.initial[0][0].train.num_devices > 1:
+        raise PBTError("--devices spreads the members over the devices; drop "
+                       "train.num_devices (each member's env slots stay on one device)")
+
+
+def largest_member_devices(spec: PBTSpec, available: int) -> int:
+    """`--devices all`: the most devices, up to `available`, that divide the members."""
+    members = spec.population * len(spec.seeds)
+    return max(d for d in range(1, available + 1) if members % d == 0)
+
+
+def train_pbt(spec: PBTSpec, out: str | Path, resume: bool = False, progress: bool = True,
+              devices: int = 1) -> dict[str, Any]:
+    """Train every population in one vmapped program with its exploit steps, the
+    members spread over `devices` devices (each member whole on one).
 
     Before anything is written it checks the devices, the memory and that the
     disk can hold every member's checkpoints. With `resume` it continues from the
@@ -574,8 +596,11 @@ def train_pbt(spec: PBTSpec, out: str | Path, resume: bool = False, progress: bo
     out = Path(out)
     base = spec.initial[0][0]
     check_devices(base)
+    check_member_devices(spec, devices)
+    if devices > 1:
+        member_sharding(devices)  # a DeviceError when JAX sees fewer devices
     with lock_run_dir(out):
-        memory = check_memory(spec, base)
+        memory = check_memory(spec, base, devices)
         members = spec.members(out)
         plan = disk_plan(members, [checkpoint_bytes(make_trainer(base))] * len(members))
         check_disk(plan)
@@ -592,7 +617,7 @@ def train_pbt(spec: PBTSpec, out: str | Path, resume: bool = False, progress: bo
         hook = _exploit_hook(spec, lineage, len(sizes),
                              lambda c: sum(sizes[:c]) * per_iteration)
         result = run_members(members, resume=started, progress=progress, traced=spec.fields,
-                             between_chunks=hook, run_dir=out)
+                             between_chunks=hook, run_dir=out, member_devices=devices)
     return {"members": len(members), "chunks": result.chunks}
 
 

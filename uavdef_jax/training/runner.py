@@ -34,12 +34,12 @@ from typing import Any
 import jax
 import numpy as np
 from jax.experimental import multihost_utils
-from jax.sharding import SingleDeviceSharding
+from jax.sharding import NamedSharding, PartitionSpec, SingleDeviceSharding
 from tqdm import tqdm
 
 from uavdef_jax.checks import check_seeds
 from uavdef_jax.config import Config, TrainConfig, config_to_dict, save_config
-from uavdef_jax.devices import device_mesh
+from uavdef_jax.devices import DATA_AXIS, device_mesh
 from uavdef_jax.env.reward import ENEMY_DESTROYED
 from uavdef_jax.files import fsync_file
 from uavdef_jax.rundir import (
@@ -474,6 +474,12 @@ def _barrier(name: str) -> None:
         multihost_utils.sync_global_devices(name)
 
 
+def member_sharding(num_devices: int) -> NamedSharding:
+    """Members (the leading axis of every leaf) spread evenly over the first
+    `num_devices` devices."""
+    return NamedSharding(device_mesh(num_devices), PartitionSpec(DATA_AXIS))
+
+
 def _checked_members(members: Sequence[Member], batched: bool) -> list[Member]:
     """`members` as a list; ValueError unless they can train in one program (one member
     without `batched`, and a single `static_key`)."""
@@ -749,7 +755,8 @@ def run_training(config: Config, run_dir: str | Path, resume: bool = False,
 def run_members(members: Sequence[Member], resume: bool = False, progress: bool = True,
                 batched: bool = True, run_dir: str | Path | None = None,
                 progress_fn: ProgressFn | None = None, traced: Sequence[str] | None = None,
-                between_chunks: BetweenChunks | None = None) -> RunResult:
+                between_chunks: BetweenChunks | None = None, member_devices: int = 1
+                ) -> RunResult:
     """Train `members` at once in one vmapped program, each into its own run dir.
 
     The members' configs may differ in their seeds and in `TRACEABLE_FIELDS`
@@ -769,8 +776,17 @@ def run_members(members: Sequence[Member], resume: bool = False, progress: bool 
     (`uavdef_jax.training.progress`), on the writer process only (`is_writer`).
     The caller has checked the devices (`check_devices`) and holds the run dir's lock
     (`lock_run_dir`), as `run_training` and `train_sweep` do.
+
+    `member_devices` M > 1 spreads the members over the first M devices (M divides
+    their number; each member's state whole on one device, `member_sharding`), and
+    the compiled programs are partitioned along the member axis; it does not combine
+    with `train.num_devices` > 1, which splits every member's env slots instead.
     """
     members = _checked_members(members, batched)
+    if member_devices > 1 and (len(members) % member_devices
+                               or members[0].config.train.num_devices > 1):
+        raise ValueError(f"member_devices={member_devices} needs a number of members it "
+                         f"divides ({len(members)}) and train.num_devices=1")
     config = members[0].config
     swept, values = _traced_values(members, batched, traced)
     _prepare_run_dirs(members, resume)
@@ -789,6 +805,8 @@ def run_members(members: Sequence[Member], resume: bool = False, progress: bool 
               for index, member in enumerate(members)]
     _barrier("run started")
     state = _stack_members(trainer, states) if batched else states[0]
+    if member_devices > 1:
+        state = jax.device_put(state, member_sharding(member_devices))
     run_chunk = chunk_runner(config, swept, batched)
     greedy_rates = _greedy_evaluator(trainer, members, batched)
     sizes = chunk_sizes(config)
