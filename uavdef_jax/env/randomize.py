@@ -334,9 +334,11 @@ class RandomizedEnv:
         return self.base.observe(state.env, self.episode_params(params, state.values))
 
     def observation_space(self, params: EnvParams) -> Box:
+        """The fixed env's observation space (the drawn values change no shape)."""
         return self.base.observation_space(params)
 
     def action_space(self, params: EnvParams) -> Box:
+        """The fixed env's action space (the action bounds are never drawn)."""
         return self.base.action_space(params)
 
 
