@@ -76,19 +76,19 @@ from uavdef_jax.evaluation.sweep_eval import evaluate_sweep
 from uavdef_jax.experiments.sweep import (
     SAFE_NAME,
     SweepError,
+    check_spec,
     distribution,
     distribution_bounds,
     draw_value,
+    read_base,
 )
 from uavdef_jax.files import write_text_atomically
 from uavdef_jax.rundir import (
     CONFIG_FILE,
-    LOCK_FILE,
     RunDirError,
     RunWriteError,
     lock_run_dir,
     path_exists,
-    path_is_dir,
     seed_run_dir,
 )
 from uavdef_jax.training import checkpoint as ckpt
@@ -285,21 +285,6 @@ def _initial_configs(raw_base: Mapping[str, Any], space: Mapping[str, Any], popu
     return tuple(configs)
 
 
-def _read_base(path: Path, raw: Mapping[str, Any]) -> Mapping[str, Any]:
-    if "base" not in raw or not isinstance(raw["base"], str):
-        raise PBTError(f"base={short_repr(raw.get('base'))} is invalid: give the base "
-                       f"config's path, relative to the PBT file")
-    base_path = (path.parent / raw["base"]).resolve()
-    try:
-        base = read_yaml(base_path, "base config") or {}
-    except ConfigError as error:
-        raise PBTError(f"base={short_repr(raw['base'])}: {error}") from None
-    if not isinstance(base, Mapping):
-        raise PBTError(f"base={short_repr(raw['base'])}: the base config {str(base_path)!r} "
-                       f"must be a mapping of sections, got {short_repr(base)}")
-    return base
-
-
 def _check_schedule(base: Config, every: int) -> None:
     """An exploit step needs greedy scores at its chunk and a chunk after it."""
     if not every:
@@ -335,7 +320,8 @@ def load_pbt(path: str | Path, overrides: Sequence[str] = (),
         raise PBTError(f"set={short_repr(common)} is invalid: expected a list of "
                        f"section.key=value")
     try:
-        raw_base = apply_overrides(_read_base(path, raw), [*common, *overrides])
+        raw_base = apply_overrides(read_base(path, raw, PBTError, "PBT file"),
+                                   [*common, *overrides])
         base = config_from_dict(raw_base)
         seeds = check_seeds(list(seeds) if seeds is not None else raw.get("seeds", [0]))
     except ValueError as error:
@@ -520,26 +506,6 @@ def _exploit_hook(spec: PBTSpec, lineage: Lineage, num_chunks: int, env_steps_pe
     return hook
 
 
-def _check_spec(out: Path, spec: PBTSpec, resume: bool) -> None:
-    path = out / SPEC_FILE
-    if not resume:
-        if path_is_dir(out) and any(p.name != LOCK_FILE for p in out.iterdir()):
-            raise RunDirError(f"{str(out)!r} already holds files; pass --resume to continue "
-                              f"the PBT run or choose another --run-dir (nothing was "
-                              f"overwritten)")
-        write_json(path, spec.to_json())
-        return
-    if not path_exists(path):
-        raise RunDirError(f"--resume: {str(out)!r} holds no PBT run ({SPEC_FILE} missing)")
-    try:
-        saved = json.loads(path.read_text())
-    except (OSError, ValueError) as error:
-        raise RunDirError(f"--resume: cannot read {str(path)!r}: {error}") from None
-    if saved != json.loads(json.dumps(spec.to_json())):
-        raise RunDirError(f"--resume: the PBT run differs from the one saved in {str(path)!r}; "
-                          f"resume with the same PBT file, overrides and seeds")
-
-
 def _resumed_members(spec: PBTSpec, out: Path) -> tuple[list[Member], int | None, bool]:
     """The members as their latest common checkpoint left them, that chunk (None: none)
     and whether the run had started (every member's config.yaml written); config.yaml
@@ -606,7 +572,7 @@ def train_pbt(spec: PBTSpec, out: str | Path, resume: bool = False, progress: bo
         check_disk(plan)
         if progress:
             print(f"pbt {memory}\npbt {plan.describe()}", file=sys.stderr)
-        _check_spec(out, spec, resume)
+        check_spec(out / SPEC_FILE, spec.to_json(), resume, "PBT run", "PBT file")
         started = False
         chunk = None
         if resume:

@@ -286,6 +286,24 @@ def _seeds(raw: Any) -> tuple[int, ...]:
         raise SweepError(str(error)) from None
 
 
+def read_base(path: Path, raw: Mapping[str, Any], error: type[ConfigError] = SweepError,
+              what: str = "sweep file") -> Mapping[str, Any]:
+    """The base config that the file `path` (a sweep's, or `what`) names by its `base:`,
+    relative to it, as a mapping of sections; `error` naming the key otherwise."""
+    if "base" not in raw or not isinstance(raw["base"], str):
+        raise error(f"base={short_repr(raw.get('base'))} is invalid: give the base "
+                    f"config's path, relative to the {what}")
+    base_path = (path.parent / raw["base"]).resolve()
+    try:
+        base = read_yaml(base_path, "base config") or {}
+    except ConfigError as reason:
+        raise error(f"base={short_repr(raw['base'])}: {reason}") from None
+    if not isinstance(base, Mapping):
+        raise error(f"base={short_repr(raw['base'])}: the base config {str(base_path)!r} "
+                    f"must be a mapping of sections, got {short_repr(base)}")
+    return base
+
+
 def load_sweep(path: str | Path, overrides: Sequence[str] = (),
                seeds: Sequence[int] | None = None) -> Sweep:
     """Parse and validate a sweep file; `overrides` apply to every variant (after `set`).
@@ -307,17 +325,7 @@ def load_sweep(path: str | Path, overrides: Sequence[str] = (),
     if len(kinds) != 1:
         raise SweepError(f"sweep {str(path)!r} needs exactly one of grid, random or variants, "
                          f"got {kinds or 'none'}")
-    if "base" not in raw or not isinstance(raw["base"], str):
-        raise SweepError(f"base={short_repr(raw.get('base'))} is invalid: give the base "
-                         f"config's path, relative to the sweep file")
-    base_path = (path.parent / raw["base"]).resolve()
-    try:
-        base = read_yaml(base_path, "base config") or {}
-    except ConfigError as error:
-        raise SweepError(f"base={short_repr(raw['base'])}: {error}") from None
-    if not isinstance(base, Mapping):
-        raise SweepError(f"base={short_repr(raw['base'])}: the base config {str(base_path)!r} "
-                         f"must be a mapping of sections, got {short_repr(base)}")
+    base = read_base(path, raw)
     common = raw.get("set", [])
     if not isinstance(common, list) or not all(isinstance(o, str) for o in common):
         raise SweepError(f"set={short_repr(common)} is invalid: expected a list of "
@@ -361,29 +369,36 @@ def _finished(member: Member) -> bool:
     return path is not None and read_meta(path).get("chunks") == len(chunk_sizes(member.config))
 
 
-def _saved_spec(path: Path) -> Any:
-    """The sweep.json a sweep saved; RunDirError if it cannot be read or is not JSON."""
+def _saved_spec(path: Path, what: str) -> Any:
+    """The spec (a JSON file) that a `what` saved; RunDirError if it cannot be read or is
+    not JSON."""
     try:
         return json.loads(path.read_text())
     except (OSError, ValueError) as error:
         reason = error.strerror if isinstance(error, OSError) else f"not JSON ({error})"
-        raise RunDirError(f"--resume: cannot read the sweep saved in {str(path)!r}: "
+        raise RunDirError(f"--resume: cannot read the {what} saved in {str(path)!r}: "
                           f"{reason}") from None
 
 
-def _check_spec(out: Path, sweep: Sweep, resume: bool) -> None:
-    path = out / SPEC_FILE
+def check_spec(path: Path, spec: dict[str, Any], resume: bool, what: str = "sweep",
+               given: str = "sweep file") -> None:
+    """Save `spec` (what identifies a run of several members, as JSON) at `path` in a dir
+    that holds no files yet, or with `resume` check that it equals the one saved there;
+    RunDirError naming the dir and what differs otherwise (`what`: the kind of run,
+    `given`: the file the user gives)."""
+    out = path.parent
     if not resume:
         if path_is_dir(out) and any(p.name != LOCK_FILE for p in out.iterdir()):
             raise RunDirError(f"{str(out)!r} already holds files; pass --resume to continue "
-                              f"the sweep or choose another --run-dir (nothing was overwritten)")
-        write_json(path, sweep.to_json())
+                              f"the {what} or choose another --run-dir (nothing was "
+                              f"overwritten)")
+        write_json(path, spec)
         return
     if not path_exists(path):
-        raise RunDirError(f"--resume: {str(out)!r} holds no sweep ({SPEC_FILE} missing)")
-    if _saved_spec(path) != sweep.to_json():
-        raise RunDirError(f"--resume: the sweep differs from the one saved in {str(path)!r}; "
-                          f"resume with the same sweep file, overrides and seeds")
+        raise RunDirError(f"--resume: {str(out)!r} holds no {what} ({path.name} missing)")
+    if _saved_spec(path, what) != json.loads(json.dumps(spec)):
+        raise RunDirError(f"--resume: the {what} differs from the one saved in {str(path)!r}; "
+                          f"resume with the same {given}, overrides and seeds")
 
 
 def train_sweep(sweep: Sweep, out: str | Path, resume: bool = False,
@@ -412,7 +427,7 @@ def _train_groups(sweep: Sweep, out: Path, groups: list[list[Member]], resume: b
     check_disk(plan)
     if progress:
         print(f"sweep {plan.describe()}", file=sys.stderr)
-    _check_spec(out, sweep, resume)
+    check_spec(out / SPEC_FILE, sweep.to_json(), resume)
     timings = []
     for index, group in enumerate(groups):
         if all(_finished(member) for member in group):
