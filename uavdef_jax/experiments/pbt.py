@@ -68,7 +68,6 @@ from uavdef_jax.config import (
     apply_overrides,
     computation_dict,
     config_from_dict,
-    read_yaml,
     save_config,
 )
 from uavdef_jax.evaluation.report import write_json
@@ -77,10 +76,12 @@ from uavdef_jax.experiments.sweep import (
     SAFE_NAME,
     SweepError,
     check_spec,
+    common_overrides,
     distribution,
     distribution_bounds,
     draw_value,
     read_base,
+    read_spec_file,
 )
 from uavdef_jax.files import write_text_atomically
 from uavdef_jax.rundir import (
@@ -308,17 +309,8 @@ def load_pbt(path: str | Path, overrides: Sequence[str] = (),
     """Parse and validate a PBT file; `overrides` apply to every member (after `set`),
     `seeds` replaces the file's. Every corner of the space is validated as a config."""
     path = Path(path)
-    raw = read_yaml(path, "PBT file", PBTError)
-    if not isinstance(raw, Mapping):
-        raise PBTError(f"PBT file {str(path)!r} must be a mapping with keys {list(SPEC_KEYS)}")
-    unknown = sorted((k for k in raw if k not in SPEC_KEYS), key=repr)
-    if unknown:
-        raise PBTError(f"unknown key(s) {short_repr(unknown, 200)} in PBT file {str(path)!r}; "
-                       f"known keys: {list(SPEC_KEYS)}")
-    common = raw.get("set", [])
-    if not isinstance(common, list) or not all(isinstance(o, str) for o in common):
-        raise PBTError(f"set={short_repr(common)} is invalid: expected a list of "
-                       f"section.key=value")
+    raw = read_spec_file(path, SPEC_KEYS, PBTError, "PBT file")
+    common = common_overrides(raw, PBTError)
     try:
         raw_base = apply_overrides(read_base(path, raw, PBTError, "PBT file"),
                                    [*common, *overrides])

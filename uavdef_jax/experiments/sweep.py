@@ -286,6 +286,30 @@ def _seeds(raw: Any) -> tuple[int, ...]:
         raise SweepError(str(error)) from None
 
 
+def read_spec_file(path: Path, keys: Sequence[str], error: type[ConfigError] = SweepError,
+                   what: str = "sweep") -> Mapping[str, Any]:
+    """The mapping a sweep (or `what`) file holds, with no key outside `keys`; `error`
+    naming the file or the keys otherwise."""
+    raw = read_yaml(path, what, error)
+    if not isinstance(raw, Mapping):
+        raise error(f"{what} {str(path)!r} must be a mapping with keys {list(keys)}")
+    unknown = sorted((k for k in raw if k not in keys), key=repr)
+    if unknown:
+        raise error(f"unknown key(s) {short_repr(unknown, 200)} in {what} {str(path)!r}; "
+                    f"known keys: {list(keys)}")
+    return raw
+
+
+def common_overrides(raw: Mapping[str, Any], error: type[ConfigError] = SweepError
+                     ) -> list[str]:
+    """The file's `set:`, the overrides of every member: a list of section.key=value."""
+    common = raw.get("set", [])
+    if not isinstance(common, list) or not all(isinstance(o, str) for o in common):
+        raise error(f"set={short_repr(common)} is invalid: expected a list of "
+                    f"section.key=value")
+    return common
+
+
 def read_base(path: Path, raw: Mapping[str, Any], error: type[ConfigError] = SweepError,
               what: str = "sweep file") -> Mapping[str, Any]:
     """The base config that the file `path` (a sweep's, or `what`) names by its `base:`,
@@ -314,22 +338,13 @@ def load_sweep(path: str | Path, overrides: Sequence[str] = (),
     before any variant is made.
     """
     path = Path(path)
-    raw = read_yaml(path, "sweep", SweepError)
-    if not isinstance(raw, Mapping):
-        raise SweepError(f"sweep {str(path)!r} must be a mapping with keys {list(SPEC_KEYS)}")
-    unknown = sorted((k for k in raw if k not in SPEC_KEYS), key=repr)
-    if unknown:
-        raise SweepError(f"unknown key(s) {short_repr(unknown, 200)} in sweep {str(path)!r}; "
-                         f"known keys: {list(SPEC_KEYS)}")
+    raw = read_spec_file(path, SPEC_KEYS)
     kinds = [k for k in ("grid", "random", "variants") if k in raw]
     if len(kinds) != 1:
         raise SweepError(f"sweep {str(path)!r} needs exactly one of grid, random or variants, "
                          f"got {kinds or 'none'}")
     base = read_base(path, raw)
-    common = raw.get("set", [])
-    if not isinstance(common, list) or not all(isinstance(o, str) for o in common):
-        raise SweepError(f"set={short_repr(common)} is invalid: expected a list of "
-                         f"section.key=value")
+    common = common_overrides(raw)
     seeds = _seeds(list(seeds) if seeds is not None else raw.get("seeds", [0]))
     kind = kinds[0]
     points = {"grid": _grid_points, "random": _random_points,
