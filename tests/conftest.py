@@ -17,9 +17,9 @@ starts): the suite's programs are tiny, so compiling is most of their time, and 
 flags compile the canonical training chunk in about 2 s instead of 8. Its floats may
 differ from the default compile's in the last bits (so a near-tie may break the other
 way), and every exact comparison within the suite is between programs compiled the
-same way. Two tests compile exactly as users do, in subprocesses without these flags:
-the quickstart notebook (`default_compile`: it trains, exports and evaluates) and the
-two-process distributed resume, whose exact match with one process holds there.
+same way. One test compiles exactly as users do, in a subprocess without these flags
+(`default_compile`): test_randomize.py's bit-for-bit match of a zero-width range with the
+fixed env.
 
 The slowest modules are handed to the workers first (`SLOW_MODULES`; the
 Makefile's `--no-loadscope-reorder` keeps that order), so that no worker is left
@@ -53,13 +53,14 @@ RUN_DIRS = {CACHE_VARIABLE: "uavdef-jax-test-compiles-",
             SHARED_RUNS_VARIABLE: "uavdef-jax-test-runs-"}
 # Modules by their time on one worker (pytest --durations), slowest first, so that the
 # last module a worker takes is a short one; the others follow in collection order.
-SLOW_MODULES = ("test_benchmarks_smoke.py", "test_sharding.py", "test_sweep.py", "test_pbt.py",
-                "test_randomize.py",
-                "test_train_cli.py", "test_training.py", "test_faults.py", "test_agents.py",
-                "test_planner.py", "test_evaluate.py", "test_export.py", "test_notebook.py",
-                "test_figures.py", "test_neighbour_critic.py", "test_draws.py", "test_reference.py",
-                "test_env_api.py", "test_replay.py", "test_adapter_jaxmarl.py", "test_fuzz.py",
-                "test_sweep_eval.py", "test_params.py", "test_physics.py")
+SLOW_MODULES = ("test_benchmarks_smoke.py", "test_faults.py", "test_sharding.py", "test_ppo.py",
+                "test_sweep.py", "test_train_cli.py", "test_pbt.py", "test_randomize.py",
+                "test_planner.py", "test_agents.py", "test_figures.py", "test_training.py",
+                "test_neighbour_critic.py", "test_reference.py", "test_notebook.py",
+                "test_draws.py", "test_evaluate.py", "test_adapter_jaxmarl.py", "test_env_api.py",
+                "test_replay.py", "test_export.py", "test_fuzz.py", "test_sweep_eval.py",
+                "test_adapter_gymnax.py", "test_sensing.py", "test_leaderboard.py",
+                "test_physics.py")
 
 
 def pytest_configure(config):

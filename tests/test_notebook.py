@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import jax
 import nbformat
 import pytest
 from nbclient import NotebookClient
@@ -40,9 +41,10 @@ def test_the_notebook_is_committed_without_outputs():
 
 
 @pytest.mark.slow
-def test_the_notebook_runs_top_to_bottom(tmp_path, monkeypatch, default_compile):
-    """The one test whose programs compile as a user's do (conftest.py): the kernel runs
-    without the suite's fast-compile flag."""
+def test_the_notebook_runs_top_to_bottom(tmp_path, monkeypatch):
+    """The kernel inherits the suite's compile flags and compilation cache (conftest.py)
+    and sees the suite's two CPU devices, so the notebook's small run and its rollouts
+    load the programs that the canonical run and test_evaluate.py compiled."""
     pretrained = export_policy(shared_run("single"), tmp_path / "default-5uav")
     out = tmp_path / "notebook"
     assert not any(" " in override for override in TINY)
@@ -52,7 +54,8 @@ def test_the_notebook_runs_top_to_bottom(tmp_path, monkeypatch, default_compile)
                         ("UAVDEF_NOTEBOOK_SET", " ".join(TINY)),
                         ("UAVDEF_NOTEBOOK_PPO_ENV_STEPS", 8 * 4 * 4),
                         ("UAVDEF_NOTEBOOK_PPO_SET", " ".join(TINY_PPO)),
-                        ("UAVDEF_PRETRAINED", pretrained), ("UAVDEF_NOTEBOOK_OUT", out)]:
+                        ("UAVDEF_PRETRAINED", pretrained), ("UAVDEF_NOTEBOOK_OUT", out),
+                        ("JAX_NUM_CPU_DEVICES", len(jax.devices()))]:
         monkeypatch.setenv(name, str(value))
     untouched = repo_state()
     notebook = nbformat.read(NOTEBOOK, as_version=4)

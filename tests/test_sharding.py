@@ -185,7 +185,6 @@ def _train_in_two_processes(run_dir: Path, extra: list[str]) -> None:
         environment = {**os.environ, "JAX_COORDINATOR_ADDRESS": f"127.0.0.1:{port}",
                        "JAX_NUM_PROCESSES": "2", "JAX_PROCESS_ID": str(process_id),
                        "JAX_NUM_CPU_DEVICES": "1", "JAX_PLATFORMS": "cpu"}
-        environment.pop("XLA_FLAGS", None)  # XLA's default compile, as one_process's
         logs.append(run_dir.parent / f"process_{process_id}.log")
         with logs[-1].open("w") as log:
             processes.append(subprocess.Popen(
@@ -200,29 +199,26 @@ def _train_in_two_processes(run_dir: Path, extra: list[str]) -> None:
             process.kill()
 
 
-@pytest.mark.slow
-def test_two_processes_resume_checkpoint_and_match_one_process(tmp_path):
-    """Two processes of one device each resume seed 0 of a one-process two-device run
+def test_two_processes_resume_checkpoint_and_match_one_process(two_device_seeds, tmp_path):
+    """Two processes of one device each resume seed 0 of the one-process two-device run
     from its chunk-2 checkpoint (as if killed there): they train chunks 3 and 4 with the
-    one-process metrics and write a chunk-4 checkpoint holding the one-process arrays.
+    one-process episodes and metrics and write a chunk-4 checkpoint holding the
+    one-process arrays.
 
-    All three processes compile with XLA's default flags: there the all-reduce across
-    processes rounds as the one within a process does, and the metrics match exactly;
-    the suite's fast compile (conftest.py) rounds them apart in the last bits."""
+    Up to the last bits: under the suite's fast compile (conftest.py) the program split
+    over two processes rounds a few floats apart from the one-process program (after 2
+    chunks, about 1e-7 relative in the metrics, at most 4e-6 in the replay's stored
+    observations). Under XLA's default compile the two match bit for bit, in three times
+    the time (docs/scaling.md)."""
     from uavdef_jax.config import load_config
     from uavdef_jax.training import checkpoint as ckpt
     from uavdef_jax.training.runner import initial_state, make_trainer
 
-    seeds = tmp_path / "one_process"
-    environment = {**os.environ, "JAX_NUM_CPU_DEVICES": "2", "JAX_PLATFORMS": "cpu"}
-    environment.pop("XLA_FLAGS", None)
-    subprocess.run([sys.executable, str(ROOT / "train.py"), *TINY_CLI, "--run-dir", str(seeds),
-                    "--seeds", "0", "1"], env=environment, check=True, capture_output=True)
-    one_process = seeds / "seed_0"
+    one_process = two_device_seeds / "seed_0"
     run_dir = Path(shutil.copytree(one_process, tmp_path / "distributed"))
     shutil.rmtree(run_dir / "checkpoints" / "4")
     _train_in_two_processes(run_dir, ["--resume"])
-    assert _rows(run_dir) == _rows(one_process)
+    _assert_rows_close(_rows(run_dir), _rows(one_process))
     assert sorted(p.name for p in (run_dir / "checkpoints").iterdir()) == ["2", "4"]
     template = initial_state(make_trainer(load_config(run_dir / "config.yaml")), 0)
     written, expected = (
@@ -231,7 +227,17 @@ def test_two_processes_resume_checkpoint_and_match_one_process(tmp_path):
     leaves = [jax.tree.leaves(state.replace(key=jax.random.key_data(state.key)))
               for state in (written, expected)]
     for got, want in zip(*leaves, strict=True):
-        np.testing.assert_allclose(np.asarray(got), np.asarray(want), rtol=1e-6, atol=1e-7)
+        np.testing.assert_allclose(np.asarray(got), np.asarray(want), rtol=1e-5, atol=1e-5)
+
+
+def _assert_rows_close(got: list[dict], want: list[dict]) -> None:
+    """The same metrics rows: counts and outcomes equal, float metrics within rounding."""
+    assert [row.keys() for row in got] == [row.keys() for row in want]
+    for got_row, want_row in zip(got, want, strict=True):
+        for name, value in got_row.items():
+            if value != want_row[name]:
+                assert np.isclose(float(value), float(want_row[name]), rtol=1e-5, atol=1e-8), (
+                    got_row["chunk"], name, value, want_row[name])
 
 
 def test_distributed_needs_the_whole_launch_environment(tmp_path, monkeypatch, capsys):

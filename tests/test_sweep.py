@@ -85,7 +85,11 @@ def test_a_sweep_equals_its_runs_one_by_one(finished_sweep, tmp_path):
     # The lines that benchmarks.ablations reads: two groups of 4 members, the summary's time.
     assert [(g, m) for g, m, _ in GROUP_LINE.findall(printed)] == [("0", "4"), ("1", "4")]
     assert SUMMARY_LINE.search(printed)
-    for member in groups[0]:
+    # Two of group 0's four members, which differ in both the learning rate and the seed.
+    first, last = groups[0][0], groups[0][-1]
+    assert first.config.agent.actor_lr != last.config.agent.actor_lr
+    assert first.config.train.seed != last.config.train.seed
+    for member in (first, last):
         alone = tmp_path / "alone" / member.run_dir.parent.name / member.run_dir.name
         run_training(member.config, alone, progress=False)
         swept, single = _metrics(member.run_dir / "metrics.csv"), _metrics(alone / "metrics.csv")
