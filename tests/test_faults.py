@@ -111,7 +111,7 @@ def test_hard_kills_at_random_moments_resume_to_the_uninterrupted_metrics(tmp_pa
     random moments of training (a random chunk, a random time into it: computing,
     evaluating or writing). Each restart resumes from the last complete checkpoint (or
     from the start) and the run ends with the metrics of the uninterrupted run."""
-    args = dict(chunks=8, iterations_per_chunk=100, every=2)
+    args = dict(chunks=8, iterations_per_chunk=250, every=2)
     whole, killed = tmp_path / "whole", tmp_path / "killed"
     assert train.main(_tiny(whole, **args)) == 0
     rng = random.Random(11)

@@ -43,8 +43,8 @@ def test_the_notebook_is_committed_without_outputs():
 @pytest.mark.slow
 def test_the_notebook_runs_top_to_bottom(tmp_path, monkeypatch):
     """The kernel inherits the suite's compile flags and compilation cache (conftest.py)
-    and sees the suite's two CPU devices, so the notebook's small run and its rollouts
-    load the programs that the canonical run and test_evaluate.py compiled."""
+    and sees the suite's two CPU devices, so that the notebook's small run (the canonical
+    computation) can load the suite's compiled programs instead of compiling its own."""
     pretrained = export_policy(shared_run("single"), tmp_path / "default-5uav")
     out = tmp_path / "notebook"
     assert not any(" " in override for override in TINY)
