@@ -207,9 +207,9 @@ def test_two_processes_resume_checkpoint_and_match_one_process(two_device_seeds,
 
     Up to the last bits: under the suite's fast compile (conftest.py) the program split
     over two processes rounds a few floats apart from the one-process program (after 2
-    chunks, about 1e-7 relative in the metrics, at most 4e-6 in the replay's stored
-    observations). Under XLA's default compile the two match bit for bit, in 2.6 times
-    this test's time (docs/scaling.md)."""
+    chunks, metrics mostly within 1e-7 relative, at most 1e-14 absolute on variances near
+    1e-11; at most 4e-6 in the replay's stored observations). Under XLA's default compile
+    the two match bit for bit, in 2.6 times this test's time (docs/scaling.md)."""
     from uavdef_jax.config import load_config
     from uavdef_jax.training import checkpoint as ckpt
     from uavdef_jax.training.runner import initial_state, make_trainer
