@@ -3,7 +3,8 @@
 # scenarios whole (env.randomize, uavdef_jax/env/randomize.py). sparse-kill-30uav-v1 is
 # left out: its UAVs hear 1 neighbour, not 3, a different observation. The policy is
 # shared by every UAV, so it plays each scenario at that scenario's own swarm size.
-# Not yet trained or evaluated against the specialists.
+# On the leaderboard (docs/tuning.md, "Issue 24: the generalist on the ladder"): within 0.7
+# points of the specialist on 3 of the 8 scenarios, 6.4-19.9 points behind on the others.
 #   python train.py --config configs/generalist.yaml
 env:
   num_uavs: 3
