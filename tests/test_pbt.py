@@ -360,8 +360,9 @@ def test_the_shipped_pbt_files_load(path):
     assert spec.plan.replaced >= 1 if spec.exploit_every_chunks else spec.plan.replaced == 0
 
 
-def test_the_shipped_random_search_starts_where_pbt_does():
+@pytest.mark.parametrize("name", ["hard", "lone"])
+def test_the_shipped_random_search_starts_where_pbt_does(name):
     configs = Path(__file__).resolve().parents[1] / "configs" / "pbt"
-    pbt, search = load_pbt(configs / "hard.yaml"), load_pbt(configs / "hard-random.yaml")
+    pbt, search = load_pbt(configs / f"{name}.yaml"), load_pbt(configs / f"{name}-random.yaml")
     assert [c.agent for c in pbt.initial[0]] == [c.agent for c in search.initial[0]]
     assert search.plan.fields == pbt.plan.fields
