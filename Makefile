@@ -90,6 +90,7 @@ bench: $(BENCH_STAMP)
 	$(PY) -m benchmarks.scaling
 	$(PY) -m benchmarks.seeds
 	$(PY) -m benchmarks.sweep
+	$(PY) -m benchmarks.pbt
 	$(PY) -m benchmarks.figures
 
 clean:

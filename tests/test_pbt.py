@@ -360,11 +360,10 @@ def test_the_shipped_pbt_files_load(path):
     assert spec.plan.replaced >= 1 if spec.exploit_every_chunks else spec.plan.replaced == 0
 
 
-@pytest.mark.parametrize("search_path", sorted(Path(__file__).resolve().parents[1].glob(
-    "configs/pbt/*-random.yaml")))
-def test_the_shipped_random_search_starts_where_pbt_does(search_path):
-    pbt_path = search_path.with_name(search_path.name.removesuffix("-random.yaml") + ".yaml")
-    pbt, search = load_pbt(pbt_path), load_pbt(search_path)
+@pytest.mark.parametrize("name", ["hard", "lone"])
+def test_the_shipped_random_search_starts_where_pbt_does(name):
+    pbt_dir = Path(__file__).resolve().parents[1] / "configs" / "pbt"
+    pbt, search = load_pbt(pbt_dir / f"{name}.yaml"), load_pbt(pbt_dir / f"{name}-random.yaml")
     assert [c.agent for c in pbt.initial[0]] == [c.agent for c in search.initial[0]]
     assert [(c.env, c.train) for c in pbt.initial[0]] == [
         (c.env, c.train) for c in search.initial[0]]
