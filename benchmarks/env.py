@@ -74,6 +74,13 @@ def _positive_int(text: str) -> int:
     return value
 
 
+def timed(function: Callable, *args: Any) -> tuple[float, Any]:
+    """(seconds, result) of `function(*args)`, timed until its result is ready."""
+    start = time.perf_counter()
+    result = jax.block_until_ready(function(*args))
+    return time.perf_counter() - start, result
+
+
 def _seed(text: str) -> int:
     """A `--seed` flag: an integer in [0, 2**32) (`uavdef_jax.checks.check_seed`)."""
     try:

@@ -25,7 +25,6 @@ import argparse
 import shlex
 import sys
 import tempfile
-import time
 import warnings
 from pathlib import Path
 from typing import Any
@@ -33,7 +32,7 @@ from typing import Any
 import jax
 import numpy as np
 
-from benchmarks.env import _positive_int, machine_info, machine_line, write_report
+from benchmarks.env import _positive_int, machine_info, machine_line, timed, write_report
 from uavdef_jax.config import LearningBudgetWarning
 from uavdef_jax.experiments.pbt import load_pbt
 from uavdef_jax.training.pbt import exploit_and_explore
@@ -66,15 +65,9 @@ def parse_args(argv: list[str]) -> argparse.Namespace:
     return parser.parse_args(argv)
 
 
-def _seconds(function, *args) -> tuple[Any, float]:
-    """`function(*args)` once it is ready, and the seconds it took."""
-    begin = time.perf_counter()
-    result = jax.block_until_ready(function(*args))
-    return result, time.perf_counter() - begin
-
-
 def population_start(spec):
-    """The first population's stacked train state, its traced values and trainer."""
+    """The first population's trainer, traced values [P], stacked train state and greedy
+    evaluation keys [P]."""
     members = spec.members(Path(tempfile.gettempdir()))[:spec.population]
     configs = [member.config for member in members]
     trainer = make_trainer(configs[0])
@@ -103,11 +96,11 @@ def measure(args: argparse.Namespace) -> dict[str, Any]:
     times: dict[str, list[float]] = {"chunk_call": [], "greedy_eval": [], "exploit": []}
     # The first call of each compiles it; the timed ones follow.
     for call in range(args.repeats + 1):
-        (state, _), chunk_s = _seconds(run_chunk, values, state, args.iterations)
-        greedy, greedy_s = _seconds(success_rate, policy_params(state.agent), keys)
+        chunk_s, (state, _) = timed(run_chunk, values, state, args.iterations)
+        greedy_s, greedy = timed(success_rate, policy_params(state.agent), keys)
         scores = np.asarray(greedy) + rng.uniform(0, 1e-3, spec.population)  # distinct ranks
-        (state, values, _), exploit_s = _seconds(exploit_and_explore, state, values, scores,
-                                                 seeds, 2 * (call + 1), spec.plan)
+        exploit_s, (state, values, _) = timed(exploit_and_explore, state, values, scores,
+                                              seeds, 2 * (call + 1), spec.plan)
         values = jax.device_get(values)  # on the host, as `train.py --pbt` keeps them
         if call:
             for name, seconds in zip(times, (chunk_s, greedy_s, exploit_s), strict=True):

@@ -28,7 +28,6 @@ import argparse
 import shlex
 import statistics
 import sys
-import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -38,7 +37,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax import lax
 
-from benchmarks.env import _positive_int, machine_info, write_report
+from benchmarks.env import _positive_int, machine_info, timed, write_report
 from uavdef_jax.replay import make_prioritised_replay
 
 MARKERS = ("<!-- replay-benchmark:start -->", "<!-- replay-benchmark:end -->")
@@ -140,12 +139,6 @@ def make_flashbax(args: argparse.Namespace) -> Impl:
 # ----------------------------------------------------------------------------- measuring
 
 
-def _timed(fn: Callable, *call_args) -> tuple[float, Any]:
-    start = time.perf_counter()
-    out = jax.block_until_ready(fn(*call_args))
-    return time.perf_counter() - start, out
-
-
 def run_all(args: argparse.Namespace) -> tuple[list[Row], dict[str, str]]:
     """Every measurement, and the reason a buffer could not be measured."""
     capacity = 1 << args.capacity_log2
@@ -173,19 +166,19 @@ def run_all(args: argparse.Namespace) -> tuple[list[Row], dict[str, str]]:
     def per_call(impl, op, repeat):
         state = states[impl.name]
         if op == "sample":
-            seconds, _ = _timed(impl.call["sample"], state, keys[repeat])
+            seconds, _ = timed(impl.call["sample"], state, keys[repeat])
             return seconds
         call_args = {"add": (batch,), "update": (indices[0], priorities[0]), "dispatch": ()}[op]
-        seconds, states[impl.name] = _timed(impl.call[op], state, *call_args)
+        seconds, states[impl.name] = timed(impl.call[op], state, *call_args)
         return seconds
 
     def in_loop(impl, op):
         state = states[impl.name]
         if op == "sample":
-            seconds, _ = _timed(impl.loop["sample"], state, keys[:steps])
+            seconds, _ = timed(impl.loop["sample"], state, keys[:steps])
             return seconds / steps
         call_args = {"add": (batch,), "update": (indices, priorities)}[op]
-        seconds, states[impl.name] = _timed(impl.loop[op], state, *call_args)
+        seconds, states[impl.name] = timed(impl.loop[op], state, *call_args)
         return seconds / steps
 
     times = {(impl.name, op, mode): [] for impl in impls for op in (*OPS, "dispatch")

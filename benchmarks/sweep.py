@@ -18,7 +18,6 @@ import argparse
 import dataclasses
 import shlex
 import sys
-import time
 import warnings
 from pathlib import Path
 from typing import Any
@@ -26,7 +25,7 @@ from typing import Any
 import jax
 import numpy as np
 
-from benchmarks.env import _positive_int, machine_info, machine_line, write_report
+from benchmarks.env import _positive_int, machine_info, machine_line, timed, write_report
 from uavdef_jax.config import LearningBudgetWarning, load_config
 from uavdef_jax.training.program import make_trainer
 from uavdef_jax.training.traced import stacked_values, with_values
@@ -60,12 +59,6 @@ def member_configs(base, size: int) -> list:
             for r in rates]
 
 
-def _timed(call) -> tuple[Any, float]:
-    begin = time.perf_counter()
-    result = jax.block_until_ready(call())
-    return result, time.perf_counter() - begin
-
-
 def one_program(configs: list, state, iterations: int) -> dict[str, float]:
     """Compile the vmapped group program once and run it twice (with and without compiling)."""
     values = stacked_values(configs, SWEPT)
@@ -76,8 +69,8 @@ def one_program(configs: list, state, iterations: int) -> dict[str, float]:
 
     states = jax.tree.map(lambda leaf: jax.numpy.stack([leaf] * len(configs)), state)
     program = jax.jit(jax.vmap(run))
-    _, first = _timed(lambda: program(values, states)[0])
-    _, again = _timed(lambda: program(values, states)[0])
+    first, _ = timed(program, values, states)
+    again, _ = timed(program, values, states)
     return {"with_compile_s": first, "run_s": again}
 
 
@@ -86,8 +79,8 @@ def one_by_one(configs: list, state, iterations: int) -> dict[str, float]:
     first = again = 0.0
     for config in configs:
         program = jax.jit(make_trainer(config).run_iterations, static_argnums=(1, 2))
-        first += _timed(lambda program=program: program(state, iterations, 1)[0])[1]
-        again += _timed(lambda program=program: program(state, iterations, 1)[0])[1]
+        first += timed(program, state, iterations, 1)[0]
+        again += timed(program, state, iterations, 1)[0]
     return {"with_compile_s": first, "run_s": again}
 
 
