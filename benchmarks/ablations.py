@@ -27,7 +27,7 @@ from typing import Any
 
 import yaml
 
-from benchmarks.env import machine_info, machine_line, write_report
+from benchmarks.env import machine_line, run_benchmark
 from uavdef_jax.config import LearningBudgetWarning, config_to_dict
 from uavdef_jax.experiments.sweep import GROUP_LINE, SUMMARY_LINE, load_sweep
 
@@ -155,12 +155,8 @@ def markdown_section(report: dict[str, Any], command: str) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    argv = sys.argv[1:] if argv is None else argv
-    args = parse_args(argv)
-    command = " ".join(["python -m benchmarks.ablations", shlex.join(argv)]).strip()
-    report = {"machine": machine_info(), **measure(args)}
-    write_report(report, args.out, args.markdown, markdown_section(report, command), MARKERS)
-    return 0
+    return run_benchmark("benchmarks.ablations", argv, parse_args, measure, markdown_section,
+                         MARKERS)
 
 
 if __name__ == "__main__":

@@ -512,6 +512,19 @@ def write_report(report: dict, out: Path, markdown: Path, section: str,
     print(f"wrote {out} and {markdown}")
 
 
+def run_benchmark(module: str, argv: list[str] | None, parse_args: Callable,
+                  measure: Callable, markdown_section: Callable,
+                  markers: tuple[str, str]) -> int:
+    """The `main` of a benchmark module: parse `argv` (default: the command line), measure,
+    and write the JSON report with the machine's facts and its Markdown section."""
+    argv = sys.argv[1:] if argv is None else argv
+    args = parse_args(argv)
+    command = " ".join([f"python -m {module}", shlex.join(argv)]).strip()
+    report = {"machine": machine_info(), **measure(args)}
+    write_report(report, args.out, args.markdown, markdown_section(report, command), markers)
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run the benchmark, write the JSON report and the Markdown section."""
     argv = sys.argv[1:] if argv is None else argv

@@ -22,7 +22,6 @@ iteration learns. Writes
 from __future__ import annotations
 
 import argparse
-import shlex
 import sys
 import tempfile
 import warnings
@@ -32,7 +31,7 @@ from typing import Any
 import jax
 import numpy as np
 
-from benchmarks.env import _positive_int, machine_info, machine_line, timed, write_report
+from benchmarks.env import _positive_int, machine_line, run_benchmark, timed
 from uavdef_jax.config import LearningBudgetWarning
 from uavdef_jax.experiments.pbt import load_pbt
 from uavdef_jax.training.pbt import exploit_and_explore
@@ -150,12 +149,8 @@ def markdown_section(report: dict[str, Any], command: str) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    argv = sys.argv[1:] if argv is None else argv
-    args = parse_args(argv)
-    command = " ".join(["python -m benchmarks.pbt", shlex.join(argv)]).strip()
-    report = {"machine": machine_info(), **measure(args)}
-    write_report(report, args.out, args.markdown, markdown_section(report, command), MARKERS)
-    return 0
+    return run_benchmark("benchmarks.pbt", argv, parse_args, measure, markdown_section,
+                         MARKERS)
 
 
 if __name__ == "__main__":

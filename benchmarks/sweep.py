@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import shlex
 import sys
 import warnings
 from pathlib import Path
@@ -25,7 +24,7 @@ from typing import Any
 import jax
 import numpy as np
 
-from benchmarks.env import _positive_int, machine_info, machine_line, timed, write_report
+from benchmarks.env import _positive_int, machine_line, run_benchmark, timed
 from uavdef_jax.config import LearningBudgetWarning, load_config
 from uavdef_jax.training.program import make_trainer
 from uavdef_jax.training.traced import stacked_values, with_values
@@ -142,12 +141,8 @@ def markdown_section(report: dict[str, Any], command: str) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    argv = sys.argv[1:] if argv is None else argv
-    args = parse_args(argv)
-    command = " ".join(["python -m benchmarks.sweep", shlex.join(argv)]).strip()
-    report = {"machine": machine_info(), **measure(args)}
-    write_report(report, args.out, args.markdown, markdown_section(report, command), MARKERS)
-    return 0
+    return run_benchmark("benchmarks.sweep", argv, parse_args, measure, markdown_section,
+                         MARKERS)
 
 
 if __name__ == "__main__":
